@@ -29,7 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterator
 
-from hipfrac_core.errors import HipfracError
+from hipfrac_core.errors import HipfracError, InputError
 
 __all__ = ["QueueRun", "file_sha256", "segment_and_flag", "map_on_dask", "queue_manifest"]
 
@@ -146,6 +146,8 @@ def queue_manifest(manifest, store, *, workers: int = 2, processes: bool = True,
     from hipfrac_core.cohort.manifest import read_manifest
 
     rows = read_manifest(manifest) if isinstance(manifest, (str, Path)) else list(manifest)
+    # scan paths are stored relative to the store's image root, else to the manifest's folder (never absolute)
+    root = store.image_root or (Path(manifest).resolve().parent if isinstance(manifest, (str, Path)) else None)
     todo, skipped, refused = [], [], []
     for row in rows:
         key = store.patient_key(row.patient_id)
@@ -171,8 +173,12 @@ def queue_manifest(manifest, store, *, workers: int = 2, processes: bool = True,
             refused.append((row.patient_id, res["refused"]))
             continue
         store.add_patient(patient_id=row.patient_id)
+        try:
+            rel = {"path": row.hip, "root": root} if store.relative_path(row.hip, root) else {}
+        except InputError:  # a scan outside the root is queued without a path (a reviewer finds it by hash)
+            rel = {}
         scan = store.add_scan(key, res["sha256"], kind="hip", side=res["side"], spacing_mm=res["spacing_mm"],
-                              acquisition_date=res["acquisition_date"])
+                              acquisition_date=res["acquisition_date"], **rel)
         item = store.add_segmentation(scan, res["geometry"], res["qa"])
         added.append((item.id, key, row.patient_id, scan))
     if progress is not None:

@@ -65,10 +65,13 @@ from hipfrac_core.store import migrations as mg
 from hipfrac_core.store.engine import DEFAULT_DB, make_engine
 from hipfrac_core.store.schema import REVIEW_STATUSES, SCHEMA_VERSION, metadata_for
 
-__all__ = ["StoreError", "ConflictError", "ReviewItem", "AuditEntry", "Store", "SYSTEM_USER"]
+__all__ = ["StoreError", "ConflictError", "ReviewItem", "AuditEntry", "Store", "SYSTEM_USER", "UNDO_WHAT"]
 
 #: ``who`` of the rows hipfrac itself writes (automatic segmentations, migrations).
 SYSTEM_USER = "hipfrac"
+
+#: ``what`` of an undo's audit row (before ": <restored status>").
+UNDO_WHAT = "undo"
 
 
 
@@ -257,24 +260,31 @@ class Store:
                           .scalar_one_or_none())
 
     # -- scans and assessments ----------------------------------------------------
-    def _relative(self, path: str | os.PathLike | None) -> str | None:
-        if path is None or self.image_root is None:
+    def relative_path(self, path: str | os.PathLike | None, root: str | os.PathLike | None = None) -> str | None:
+        """``path`` relative to ``root`` (default: the image root) as POSIX text; None without a root.
+
+        Raises InputError for a path outside the root.
+        """
+        root = self.image_root if root is None else Path(root).resolve()
+        if path is None or root is None:
             return None  # an absolute path may name the patient: it is not stored
         p = Path(path).resolve()
         try:
-            return p.relative_to(self.image_root).as_posix()
+            return p.relative_to(root).as_posix()
         except ValueError:
-            raise InputError(f"scan {str(path)!r} is outside the store's image root {str(self.image_root)!r}; "
+            raise InputError(f"scan {str(path)!r} is outside the image root {str(root)!r}; "
                              "expected a file under it") from None
 
     def add_scan(self, patient_key: str, image: Any, *, path: str | os.PathLike | None = None,
                  kind: str | None = None, side: str | None = None, spacing_mm: float | None = None,
-                 acquisition_date: Any = None) -> int:
+                 acquisition_date: Any = None, root: str | os.PathLike | None = None) -> int:
         """Register a scan of a patient (idempotent on the image SHA-256); return its id.
 
         ``image`` is a :class:`~hipfrac_core.imaging.image.DXAImage` (hash,
         kind, side, spacing and -- when the loader found one -- acquisition
         date from it) or a SHA-256 hex string with ``kind`` etc. given.
+        ``path`` is stored relative to ``root`` (default: the store's
+        ``image_root``), never absolutely.
         """
         sha = image if isinstance(image, str) else getattr(getattr(image, "provenance", None), "sha256", None)
         if not sha and isinstance(image, DXAImage):  # an in-memory image: the hash of its pixels (as the case hash)
@@ -287,7 +297,7 @@ class Store:
         spacing = spacing_mm if spacing_mm is not None else getattr(image, "spacing_mm", None)
         acq = _date(acquisition_date if acquisition_date is not None
                     else details.get("acquisition_date") or details.get("study_date"), "acquisition_date")
-        rel = self._relative(path)
+        rel = self.relative_path(path, root)
         t = self.tables["scans"]
         with self.engine.begin() as conn:
             found = conn.execute(select(t.c.id).where(t.c.patient_key == patient_key,
@@ -307,6 +317,28 @@ class Store:
             found = conn.execute(select(t.c.id).where(t.c.patient_key == patient_key,
                                                       t.c.image_sha256 == image_sha256)).scalar_one_or_none()
         return None if found is None else int(found)
+
+    def scan(self, scan_id: int) -> dict:
+        """One scan: id, patient key, image SHA-256, kind, side, spacing (mm), acquisition date, relative path."""
+        t = self.tables["scans"]
+        with self.engine.connect() as conn:
+            r = conn.execute(select(t).where(t.c.id == scan_id)).mappings().first()
+        if r is None:
+            raise StoreError(f"no scan {scan_id} in the store")
+        return {"id": int(r["id"]), "patient_key": r["patient_key"], "image_sha256": r["image_sha256"],
+                "kind": r["kind"], "side": r["side"], "spacing_mm": r["spacing_mm"],
+                "acquisition_date": r["acquisition_date"], "relative_path": r["relative_path"]}
+
+    def latest_review(self, patient_key: str, image_sha256: str) -> ReviewItem | None:
+        """The review item of the newest segmentation of a patient's scan (None: never queued)."""
+        scan = self.find_scan(patient_key, image_sha256)
+        if scan is None:
+            return None
+        ri, seg = self.tables["review_items"], self.tables["segmentations"]
+        with self.engine.connect() as conn:
+            r = conn.execute(self._item_query().where(seg.c.scan_id == scan)
+                             .order_by(seg.c.id.desc(), ri.c.id.desc()).limit(1)).mappings().first()
+        return None if r is None else self._item(r)
 
     def segmentation_ids(self, scan_id: int) -> list[int]:
         """The segmentations stored for a scan (oldest first)."""
@@ -457,6 +489,35 @@ class Store:
             self._audit(conn, who=reviewer, what=f"{what}: {status}", review_item_id=item.id,
                         automatic=_automatic(g), new=value, case_hash=item.case_hash, at=now)
         return self.open_review(item.id)
+
+    def decisions(self, item_id: int) -> list[tuple[str, Any, str]]:
+        """The decisions in force on an item, oldest first: (status, value, reviewer).
+
+        Read from the audit log: every save pushes its decision, every
+        :meth:`undo_review` pops the newest one.
+        """
+        stack: list[tuple[str, Any, str]] = []
+        for a in self.audit_log(review_item_id=item_id):
+            kind, _, status = a.what.rpartition(": ")
+            if kind == UNDO_WHAT:
+                if stack:
+                    stack.pop()
+            elif status in REVIEW_STATUSES:
+                stack.append((status, a.new_value, a.who))
+        return stack
+
+    def undo_review(self, item: ReviewItem, *, reviewer: str) -> ReviewItem:
+        """Undo the newest decision on ``item`` (as opened): the one before it, or "open", is restored.
+
+        The undo is itself an audit row (``what`` = "undo: <restored status>");
+        nothing is deleted.  Raises :class:`InputError` when there is nothing
+        to undo and :class:`ConflictError` as :meth:`save_review`.
+        """
+        stack = self.decisions(item.id)
+        if not stack:
+            raise InputError(f"review item {item.id} has no decision to undo")
+        status, value, _ = stack[-2] if len(stack) > 1 else ("open", None, None)
+        return self.save_review(item, reviewer=reviewer, status=status, value=value, what=UNDO_WHAT)
 
     # -- measurements (schema v2) -------------------------------------------------------
     def add_measurement(self, segmentation_id: int, *, reviewer: str, quantity: str, value: float) -> None:

@@ -92,7 +92,7 @@ def test_scan_fields_and_relative_path(tmp_path):
         row = s.engine.connect().execute(select(s.tables["scans"]).where(s.tables["scans"].c.id == sid)).mappings().one()
         assert (row["relative_path"], row["acquisition_date"], row["kind"], row["side"]) == \
             ("a/hip.dcm", "2024-01-31", "hip", "left")
-        with pytest.raises(InputError, match="outside the store's image root"):
+        with pytest.raises(InputError, match="outside the image root"):
             s.add_scan(key, _image(1), path=tmp_path / "elsewhere.dcm")
 
 
@@ -258,3 +258,36 @@ def test_visit_dates_are_kept_for_the_history_but_not_in_the_stored_report(db):
             acq = c.execute(select(s.tables["scans"].c.acquisition_date)).scalar_one()
     assert acq == "2024-01-31"  # the scan's date, for the history
     assert "2024-01-31" not in report and "20240131" not in report and "phantom" in report
+
+
+def test_undo_restores_the_previous_decision_and_is_an_audit_row(db):
+    with Store(db) as s:
+        key, items = _fill(s, 1)
+        item = items[0]
+        item = s.save_review(item, reviewer="ann", status="corrected", value={"head_circle": [1.0, 2.0, 3.0]})
+        item = s.save_review(item, reviewer="ann", status="rejected", comment="motion")
+        item = s.undo_review(item, reviewer="ann")
+        assert (item.status, item.value) == ("corrected", {"head_circle": [1.0, 2.0, 3.0]})
+        item = s.undo_review(item, reviewer="ann")
+        assert (item.status, item.value) == ("open", None)
+        with pytest.raises(InputError, match="no decision to undo"):
+            s.undo_review(item, reviewer="ann")
+        whats = [a.what for a in s.audit_log(review_item_id=item.id)]
+        assert whats[-4:] == ["review saved: corrected", "review saved: rejected", "undo: corrected", "undo: open"]
+        assert s.decisions(item.id) == []
+
+
+def test_latest_review_and_scan_lookup(db, tmp_path):
+    with Store(db) as s:
+        key = s.add_patient("P-l")
+        img = _image(5)
+        assert s.latest_review(key, img.provenance.sha256) is None
+        (tmp_path / "scans").mkdir()
+        sid = s.add_scan(key, img, path=tmp_path / "scans" / "h.dcm", root=tmp_path)
+        first = s.add_segmentation(sid, _geometry(), _qa(0.2))
+        second = s.add_segmentation(sid, _geometry(), _qa(0.9))
+        assert s.latest_review(key, img.provenance.sha256).id == second.id != first.id
+        row = s.scan(sid)
+        assert (row["relative_path"], row["image_sha256"], row["kind"]) == ("scans/h.dcm", img.provenance.sha256, "hip")
+        with pytest.raises(StoreError, match="no scan 999"):
+            s.scan(999)
