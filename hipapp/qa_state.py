@@ -1,0 +1,357 @@
+"""The review mode's model (issue 14): a reviewer works through a store's segmentation queue.
+
+:class:`ReviewSession` is a :class:`param.Parameterized` model over a
+:class:`hipfrac_core.store.Store` (it never imports panel, so a script or a
+test drives it as the GUI does).  It holds the queue -- by QA priority,
+filtered by status and by QA flag -- the current item and an
+:class:`~hipapp.state.AppState` with that item's hip image, so the
+single-patient Contour editor (:class:`hipapp.views.ContourView`) edits it
+unchanged: a head-circle drag there is a manual correction in the AppState.
+
+Decisions (what the cohort runner and the other front ends read back):
+
+* ``accept()`` without corrections saves ``"accepted"`` (value None); with
+  corrections it saves ``"corrected"`` with ``{kind: value}`` in hip-image
+  pixels, e.g. ``{"head_circle": [x, y, r]}`` -- the value
+  ``hipfrac_core.femur.geometry.Correction(kind, value)`` takes;
+* ``reject(reason)`` saves ``"rejected"`` with the reason as its comment;
+* ``undo()`` undoes this session's last decision through
+  :meth:`Store.undo_review` (itself an audit row, ``"undo: <status>"``).
+
+Each save names the item's version as opened; if another reviewer saved it
+meanwhile the store refuses (:class:`~hipfrac_core.errors.ConflictError`),
+nothing is written, :attr:`ReviewSession.message` carries the store's words
+(who and when) and the item is reopened to show their decision.
+
+Patients are shown by the store's pseudonymous patient key only.
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import cv2
+import param
+
+from hipfrac_core.errors import ConflictError, HipfracError, InputError
+from hipfrac_core.femur.overlay import render_overlay
+from hipfrac_core.imaging.loader import load_image
+from hipfrac_core.pipeline import segment_stage
+from hipfrac_core.store import ReviewItem, Store
+
+from .state import AppState, internal_error, refusal_text
+
+__all__ = ["ReviewSession", "STATUS_WORDS", "STATUS_FILTERS", "flag_words", "store_label"]
+
+#: A review status in the reviewer's words (the store's keys stay out of the GUI).
+STATUS_WORDS = {"open": "to review", "accepted": "accepted", "corrected": "corrected", "rejected": "rejected"}
+#: The status filter's choices: label -> status (None: every status).
+STATUS_FILTERS = {"All": None, "To review": "open", "Accepted": "accepted", "Corrected": "corrected",
+                  "Rejected": "rejected"}
+#: QA flag codes (hipfrac_core.qa.flags) in words, for the filter and the queue.
+FLAG_WORDS = {
+    "failed": "segmentation failed",
+    "head_edge_residual": "head circle off the head edge",
+    "head_edge_support": "head circle not on an edge",
+    "head_edge_refit": "head circle refits elsewhere",
+    "head_three_point": "head circle disagrees with corners and apex",
+    "head_fallback": "head circle from the fallback fit",
+    "contour_edge": "outline off the bone edge",
+    "pelvis_overlap": "pelvis hides the head edge",
+    "neck_shaft_angle_deg": "neck-shaft angle out of range",
+    "neck_shaft_angle": "neck-shaft angle out of range",
+    "neck_width_mm": "neck width out of range",
+    "neck_width": "neck width out of range",
+    "head_radius_mm": "head radius out of range",
+    "head_radius": "head radius out of range",
+    "shaft_sections": "few shaft sections",
+    "contour_self_intersection": "outline crosses itself",
+    "head_contour_asymmetry": "head outline asymmetric",
+    "calibration": "not calibrated",
+    "overlay": "burned-in overlay filled in",
+    "warnings": "segmentation warnings",
+}
+#: The default reason of a rejection (the reviewer edits it).
+DEFAULT_REASON = "segmentation not usable"
+
+
+def flag_words(code: str) -> str:
+    """A QA flag code in words.
+
+    >>> flag_words("contour_edge"), flag_words("some_new_check")
+    ('outline off the bone edge', 'some new check')
+    """
+    return FLAG_WORDS.get(code, str(code).replace("_", " "))
+
+
+def store_label(db: str) -> str:
+    """The store as the header shows it: a SQLite file's name, a server URL without its password.
+
+    >>> store_label("/data/reviews/hipfrac.sqlite"), store_label("postgresql://ann:secret@db.local:5432/hf")
+    ('hipfrac.sqlite', 'postgresql://ann:***@db.local:5432/hf')
+    """
+    text = str(db)
+    if "://" not in text:
+        return Path(text).name
+    from sqlalchemy import make_url
+
+    return make_url(text).render_as_string(hide_password=True)
+
+
+def _raised(item: ReviewItem) -> list[str]:
+    flags = item.qa_flags if isinstance(item.qa_flags, dict) else {}
+    return [str(c) for c in flags.get("raised", [])]
+
+
+class ReviewSession(param.Parameterized):
+    """One reviewer's pass through a store's review queue (see the module doc)."""
+
+    reviewer = param.String(default="", doc="The reviewer's name (recorded with every decision).")
+    store_name = param.String(default="", doc="The store as shown: a SQLite file name or a URL without password.")
+    image_root = param.String(default="", doc="Folder the scans' stored relative paths are resolved against.")
+    status_filter = param.Selector(default=None, objects=list(STATUS_FILTERS.values()),
+                                   doc="Show only items of this status (None: all).")
+    flag_filter = param.String(default="", doc="Show only items with this QA flag raised ('' : any).")
+    items = param.List(default=[], doc="The filtered queue (ReviewItem, highest priority first).")
+    index = param.Integer(default=0, doc="Position of the current item in ``items``.")
+    item = param.Parameter(default=None, doc="The current ReviewItem as opened (its version is what a save names).")
+    message = param.String(default="", doc="What the last action did, or why it could not (plain words).")
+    message_kind = param.Selector(default="info", objects=["info", "success", "warning", "danger"])
+    revision = param.Integer(default=0, doc="Incremented after every change (views watch it).")
+    state = param.ClassSelector(class_=AppState, doc="The current item's hip image and corrections.")
+
+    def __init__(self, store: Store, **params):
+        if params.get("state") is None:
+            params["state"] = AppState()
+        super().__init__(**params)
+        if not self.reviewer.strip():
+            raise InputError("the review mode needs the reviewer's name (--reviewer NAME)")
+        self.store = store
+        #: patient key -> AppState patient data (sex, height ...) from a manifest, for the FRI preview
+        self.patient_data: dict[str, dict[str, Any]] = {}
+        #: this session's decisions, newest last: the saved ReviewItem of each (undo pops them)
+        self._done: list[ReviewItem] = []
+        self._images: dict[int, Any] = {}
+        self._thumbs: dict[int, bytes | None] = {}
+        self._all: list[ReviewItem] = []
+        self.param.watch(lambda e: self.refresh(), ["status_filter", "flag_filter"])
+        self.refresh()
+        self.open(0)
+
+    # -- the queue ------------------------------------------------------------------
+    def refresh(self, keep: int | None = None) -> None:
+        """Re-read the queue from the store; keep item ``keep`` (default: the current one) current."""
+        keep = keep if keep is not None else (self.item.id if self.item is not None else None)
+        self._all = self.store.queue(status=None)
+        items = [i for i in self._all if self.status_filter in (None, i.status)
+                 and (not self.flag_filter or self.flag_filter in _raised(i))]
+        pos = next((k for k, i in enumerate(items) if i.id == keep), None)
+        with param.parameterized.batch_call_watchers(self):
+            self.items = items
+            self.index = pos if pos is not None else min(self.index, max(len(items) - 1, 0))
+        if pos is None:
+            self.open(self.index)
+        else:
+            self.item = items[pos]
+            self.revision += 1
+
+    def flag_codes(self) -> list[str]:
+        """The QA flags raised anywhere in the queue (for the flag filter), in queue order."""
+        seen: dict[str, None] = {}
+        for i in self._all:
+            for c in _raised(i):
+                seen.setdefault(c, None)
+        return list(seen)
+
+    def progress(self) -> tuple[int, int, int]:
+        """(reviewed, left, total) over the whole queue (filters aside)."""
+        left = sum(1 for i in self._all if i.status == "open")
+        return len(self._all) - left, left, len(self._all)
+
+    def position_words(self) -> str:
+        if not self.items:
+            return "no scans in this view of the queue"
+        return f"scan {self.index + 1} of {len(self.items)}"
+
+    # -- navigation -------------------------------------------------------------------
+    def open(self, index: int) -> None:
+        """Make ``items[index]`` current: reopen it and put its image and saved corrections in the AppState."""
+        if not self.items:
+            self.item = None
+            self._clear_image()
+            self.revision += 1
+            return
+        index = max(0, min(int(index), len(self.items) - 1))
+        item = self.store.open_review(self.items[index].id)
+        self.index, self.item = index, item
+        self._show(item)
+        self.revision += 1
+
+    def next(self) -> None:
+        if self.items and self.index >= len(self.items) - 1:
+            return self._say("this is the last scan in this view of the queue", "info")
+        self.open(self.index + 1)
+
+    def previous(self) -> None:
+        if self.index <= 0:
+            return self._say("this is the first scan in this view of the queue", "info")
+        self.open(self.index - 1)
+
+    # -- decisions --------------------------------------------------------------------
+    def corrections_value(self) -> dict[str, Any] | None:
+        """The AppState's femur corrections as a review value ({kind: value} in pixels), or None."""
+        s, out = self.state, {}
+        if s.head_circle is not None:
+            out["head_circle"] = [float(v) for v in s.head_circle]
+        if s.neck_region is not None:
+            out["neck_region"] = [[float(v) for v in p] for p in s.neck_region]
+        return out or None
+
+    def accept(self) -> bool:
+        """Save the current item as accepted, or as corrected with the corrections made on it."""
+        value = self.corrections_value()
+        return self._save("corrected" if value else "accepted", value=value)
+
+    def reject(self, reason: str = DEFAULT_REASON) -> bool:
+        """Save the current item as rejected, with the reason."""
+        reason = " ".join(str(reason or "").split())
+        if not reason:
+            self._say("type the reason for rejecting this scan first", "warning")
+            return False
+        return self._save("rejected", comment=reason)
+
+    def undo(self) -> bool:
+        """Undo this session's last decision (an audit row of its own); that item becomes current."""
+        if not self._done:
+            self._say("nothing to undo: you have made no decision in this session", "info")
+            return False
+        mine = self._done[-1]
+        try:
+            now = self.store.open_review(mine.id)
+            if now.version != mine.version:
+                self._say(f"cannot undo: review item {now.id} was saved by {now.reviewer} at {now.updated_utc} "
+                          "UTC after your decision; nothing was changed", "danger")
+                self._done.pop()
+                return False
+            restored = self.store.undo_review(now, reviewer=self.reviewer)
+        except HipfracError as exc:
+            self._say(refusal_text(exc), "danger")
+            return False
+        self._done.pop()
+        self._images.pop(restored.scan_id, None)
+        self.refresh(keep=restored.id)
+        if self.item is not None and self.item.id == restored.id:
+            self._show(self.item)
+            self.revision += 1
+        self._say(f"undone: review item {restored.id} is {STATUS_WORDS.get(restored.status, restored.status)} again",
+                  "success")
+        return True
+
+    def _save(self, status: str, *, value=None, comment=None) -> bool:
+        item = self.item
+        if item is None:
+            self._say("there is no scan to review in this view of the queue", "info")
+            return False
+        try:
+            saved = self.store.save_review(item, reviewer=self.reviewer, status=status, value=value, comment=comment)
+        except ConflictError as exc:  # someone saved it meanwhile: nothing written, show whose decision it is
+            self.refresh(keep=item.id)
+            self.open(self.index)
+            self._say(refusal_text(exc), "danger")
+            return False
+        except HipfracError as exc:
+            self._say(refusal_text(exc), "danger")
+            return False
+        self._done.append(saved)
+        self._record_measurements(saved, value)
+        words = {"accepted": "accepted", "corrected": "saved with your corrections", "rejected": "rejected"}[status]
+        self.refresh(keep=saved.id)  # an item the filters now hide gives way to the next one
+        if self.item is not None and self.item.id == saved.id and self.index < len(self.items) - 1:
+            self.open(self.index + 1)  # on to the next scan
+        self._say(f"review item {saved.id} {words}", "success")
+        return True
+
+    def _record_measurements(self, saved: ReviewItem, value) -> None:
+        """The reviewer's measurements of the saved segmentation, for agreement statistics (issue 14).
+
+        ``hipfrac_core.qa.measure`` (another part of issue 14) computes them; until it is there,
+        nothing is recorded.
+        """
+
+    # -- images -----------------------------------------------------------------------
+    def scan_path(self, item: ReviewItem) -> Path:
+        scan = self.store.scan(item.scan_id)
+        rel = scan.get("relative_path")
+        if not rel:
+            raise InputError(f"the store has no path for the scan of review item {item.id}; it was queued "
+                             "without one")
+        root = Path(self.image_root or ".")
+        path = root / rel
+        if not path.is_file():
+            raise InputError(f"the scan of review item {item.id} is not at {str(path)!r}; start the review "
+                             "with --image-root set to the folder the scans are in")
+        return path
+
+    def image(self, item: ReviewItem):
+        """The item's hip image (read once per scan)."""
+        if item.scan_id not in self._images:
+            if len(self._images) > 16:
+                self._images.clear()
+            path = self.scan_path(item)
+            spacing = self.store.scan(item.scan_id).get("spacing_mm")
+            try:
+                img = load_image(path, scan_type="hip", include_identifiers=False)
+            except HipfracError:
+                if spacing is None:
+                    raise
+                img = load_image(path, scan_type="hip", include_identifiers=False, spacing_mm=float(spacing))
+            self._images[item.scan_id] = img
+        return self._images[item.scan_id]
+
+    def thumbnail_png(self, item: ReviewItem, *, width: int = 96) -> bytes | None:
+        """A small PNG of the item's QA overlay (:func:`hipfrac_core.femur.overlay.render_overlay`),
+        or None when its scan cannot be read."""
+        if item.segmentation_id not in self._thumbs:
+            try:
+                img = self.image(item)
+                rgb = render_overlay(img, segment_stage(img, side=img.side), scale=1)
+                h = max(1, int(round(rgb.shape[0] * width / rgb.shape[1])))
+                small = cv2.resize(rgb, (width, h), interpolation=cv2.INTER_AREA)
+                ok, buf = cv2.imencode(".png", cv2.cvtColor(small, cv2.COLOR_RGB2BGR))
+                self._thumbs[item.segmentation_id] = buf.tobytes() if ok else None
+            except (HipfracError, OSError):
+                self._thumbs[item.segmentation_id] = None
+        return self._thumbs[item.segmentation_id]
+
+    def _show(self, item: ReviewItem) -> None:
+        """Put the item's image, its saved corrections and (from a manifest) its patient's data in the AppState."""
+        try:
+            img = self.image(item)
+        except (HipfracError, OSError) as exc:
+            self._clear_image()
+            self._say(refusal_text(exc), "warning")
+            return
+        value = item.value if isinstance(item.value, dict) else {}
+        values: dict[str, Any] = {"hip_image": img, "whole_body_image": None, "landmarks": {},
+                                  "head_circle": None, "neck_region": None}
+        values.update(self.patient_data.get(item.patient_key or "", {}))
+        hc, nr = value.get("head_circle"), value.get("neck_region")
+        if hc is not None and len(hc) == 3 and all(math.isfinite(float(v)) for v in hc):
+            values["head_circle"] = tuple(round(float(v), 2) for v in hc)
+        if nr is not None:
+            values["neck_region"] = tuple(tuple(round(float(v), 2) for v in p) for p in nr)
+        try:
+            self.state.param.update(**values)
+        except Exception as exc:  # a bug in hipfrac: logged, the reviewer told it is one
+            self._say(internal_error(exc, during="opening a review item"), "danger")
+        self._say("", "info")
+
+    def _clear_image(self) -> None:
+        self.state.param.update(hip_image=None, whole_body_image=None, head_circle=None, neck_region=None,
+                                landmarks={})
+
+    def _say(self, text: str, kind: str = "info") -> None:
+        with param.parameterized.batch_call_watchers(self):
+            self.message, self.message_kind = text, kind
+        self.revision += 1

@@ -1,0 +1,140 @@
+"""The review mode's model (hipapp.qa_state.ReviewSession) over a real store, without a browser."""
+from __future__ import annotations
+
+import pytest
+
+from hipapp.qa_state import ReviewSession, store_label
+from hipfrac_core.errors import InputError
+from hipfrac_core.phantoms.hip import make_hip_phantom
+from hipfrac_core.phantoms.io import write_dicom
+from hipfrac_core.qa.queue import queue_manifest
+from hipfrac_core.store import Store
+
+HEADER = "patient_id,hip,sex,height_m,mass_kg\n"
+
+
+@pytest.fixture(scope="module")
+def cohort(tmp_path_factory):
+    """Three hip phantom DICOMs and their manifest (queued per test into a fresh store)."""
+    d = tmp_path_factory.mktemp("qa_cohort")
+    (d / "images").mkdir()
+    lines = [HEADER]
+    for k, seed in enumerate((31, 32, 33)):
+        ph = make_hip_phantom(seed=seed, spacing_mm=0.5)
+        write_dicom(ph.image, d / "images" / f"hip{k}.dcm", patient_id=f"QA-STATE-{k}")
+        lines.append(f"QA-STATE-{k},images/hip{k}.dcm,female,1.6,60\n")
+    (d / "manifest.csv").write_text("".join(lines))
+    return d
+
+
+@pytest.fixture
+def session(cohort, tmp_path):
+    store = Store(tmp_path / "db.sqlite")
+    run = queue_manifest(cohort / "manifest.csv", store, workers=0)
+    assert len(run.added) == 3 and not run.refused
+    s = ReviewSession(store, reviewer="alice", image_root=str(cohort), store_name="db.sqlite")
+    s.state.auto_compute = True
+    yield s
+    store.close()
+
+
+def whats(store, item_id):
+    return [(a.who, a.what) for a in store.audit_log(review_item_id=item_id)]
+
+
+def test_queue_by_priority_with_image_and_progress(session):
+    assert len(session.items) == 3
+    pr = [i.priority for i in session.items]
+    assert pr == sorted(pr, reverse=True)
+    assert session.index == 0 and session.item.id == session.items[0].id
+    assert session.state.hip_image is not None and session.state.auto_geometry is not None
+    assert session.progress() == (0, 3, 3)
+    png = session.thumbnail_png(session.items[0])
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_accept_correct_reject_undo_write_audit_rows(session):
+    store = session.store
+    first, second, third = (i.id for i in session.items)
+    assert session.accept()
+    assert session.item.id == second  # on to the next scan
+    hc = session.state.current_head_circle()
+    session.state.set_head_circle(hc[0] + 3, hc[1] - 2, hc[2])
+    assert session.accept()
+    assert session.reject("the femoral head is cut off")
+    assert whats(store, first) == [("alice", "review saved: accepted")]
+    assert whats(store, second) == [("alice", "review saved: corrected")]
+    assert whats(store, third) == [("alice", "review saved: rejected")]
+    saved = store.open_review(second)
+    assert saved.status == "corrected"
+    assert saved.value == {"head_circle": [round(hc[0] + 3, 2), round(hc[1] - 2, 2), round(hc[2], 2)]}
+    assert store.open_review(third).comment == "the femoral head is cut off"
+    assert store.open_review(first).value is None
+    assert session.progress() == (3, 0, 3)
+    # undo: the last decision (the rejection) is undone by an audit row of its own
+    assert session.undo()
+    assert whats(store, third)[-1] == ("alice", "undo: open")
+    assert store.open_review(third).status == "open" and session.item.id == third
+    assert session.progress() == (2, 1, 3)
+    assert session.reject("the femoral head is cut off")
+    assert store.open_review(third).status == "rejected"
+    # going back to the corrected scan shows its correction in the editor
+    session.open(1)
+    assert session.state.head_circle == (round(hc[0] + 3, 2), round(hc[1] - 2, 2), round(hc[2], 2))
+    assert "undo" not in session.message
+
+
+def test_undo_with_nothing_done_says_so(session):
+    assert not session.undo()
+    assert session.message == "nothing to undo: you have made no decision in this session"
+
+
+def test_conflict_names_the_other_reviewer_and_overwrites_nothing(session):
+    item = session.item
+    other = Store(session.store.engine.url.database)
+    try:
+        other.save_review(other.open_review(item.id), reviewer="bob", status="rejected", comment="blurred")
+    finally:
+        other.close()
+    assert not session.accept()
+    assert "bob" in session.message and "nothing was saved" in session.message
+    assert session.message_kind == "danger"
+    now = session.store.open_review(item.id)
+    assert (now.status, now.reviewer, now.comment) == ("rejected", "bob", "blurred")
+    assert whats(session.store, item.id) == [("bob", "review saved: rejected")]
+    # the item was reopened: a second, deliberate decision is the reviewer's own
+    assert session.item.version == now.version and session.item.status == "rejected"
+
+
+def test_filters_by_status_and_flag(session):
+    first = session.item.id
+    session.accept()
+    session.status_filter = "open"
+    assert [i.status for i in session.items] == ["open", "open"]
+    session.status_filter = "accepted"
+    assert [i.id for i in session.items] == [first] and session.item.id == first
+    session.status_filter = None
+    for code in session.flag_codes():
+        session.flag_filter = code
+        assert session.items and all(code in i.qa_flags["raised"] for i in session.items)
+    session.flag_filter = "no_such_flag"
+    assert session.items == [] and session.item is None
+    assert session.position_words() == "no scans in this view of the queue"
+    assert not session.accept()
+
+
+def test_needs_a_reviewer(tmp_path):
+    with Store(tmp_path / "e.sqlite") as store, pytest.raises(InputError, match="reviewer"):
+        ReviewSession(store, reviewer=" ")
+
+
+def test_missing_scan_is_said_in_words(cohort, tmp_path):
+    with Store(tmp_path / "m.sqlite") as store:
+        queue_manifest(cohort / "manifest.csv", store, workers=0)
+        s = ReviewSession(store, reviewer="alice", image_root=str(tmp_path))
+        assert "start the review with --image-root" in s.message and s.state.hip_image is None
+
+
+def test_store_label_hides_passwords():
+    assert store_label("postgresql://u:pw@h/db") == "postgresql://u:***@h/db"
+    assert store_label("./x/hipfrac.sqlite") == "hipfrac.sqlite"
