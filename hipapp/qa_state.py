@@ -38,6 +38,7 @@ from hipfrac_core.errors import ConflictError, HipfracError, InputError
 from hipfrac_core.femur.overlay import render_overlay
 from hipfrac_core.imaging.loader import load_image
 from hipfrac_core.pipeline import segment_stage
+from hipfrac_core.qa.measure import review_measurements
 from hipfrac_core.store import ReviewItem, Store
 
 from .state import AppState, internal_error, refusal_text
@@ -264,20 +265,29 @@ class ReviewSession(param.Parameterized):
             self._say(refusal_text(exc), "danger")
             return False
         self._done.append(saved)
-        self._record_measurements(saved, value)
+        why_not = self._record_measurements(saved, value)
         words = {"accepted": "accepted", "corrected": "saved with your corrections", "rejected": "rejected"}[status]
         self.refresh(keep=saved.id)  # an item the filters now hide gives way to the next one
         if self.item is not None and self.item.id == saved.id and self.index < len(self.items) - 1:
             self.open(self.index + 1)  # on to the next scan
-        self._say(f"review item {saved.id} {words}", "success")
+        self._say(f"review item {saved.id} {words}{why_not}", "warning" if why_not else "success")
         return True
 
-    def _record_measurements(self, saved: ReviewItem, value) -> None:
-        """The reviewer's measurements of the saved segmentation, for agreement statistics (issue 14).
-
-        ``hipfrac_core.qa.measure`` (another part of issue 14) computes them; until it is there,
-        nothing is recorded.
-        """
+    def _record_measurements(self, saved: ReviewItem, value) -> str:
+        """Record the reviewer's measurements of an accepted or corrected segmentation (agreement
+        statistics between reviewers, :func:`hipfrac_core.qa.measure.review_measurements`); a rejected
+        one has none.  Returns '' or why they could not be taken (the decision itself is saved)."""
+        if saved.status not in ("accepted", "corrected"):
+            return ""
+        try:
+            abmd = self.patient_data.get(saved.patient_key or "", {}).get("neck_abmd_g_cm2")
+            quantities = review_measurements(self.image(saved), value, neck_abmd_g_cm2=abmd)
+            for quantity, v in quantities.items():
+                self.store.add_measurement(saved.segmentation_id, reviewer=self.reviewer, quantity=quantity,
+                                           value=v)
+        except (HipfracError, OSError) as exc:
+            return f"; its measurements could not be taken: {refusal_text(exc)}"
+        return ""
 
     # -- images -----------------------------------------------------------------------
     def scan_path(self, item: ReviewItem) -> Path:

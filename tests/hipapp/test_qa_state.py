@@ -138,3 +138,18 @@ def test_missing_scan_is_said_in_words(cohort, tmp_path):
 def test_store_label_hides_passwords():
     assert store_label("postgresql://u:pw@h/db") == "postgresql://u:***@h/db"
     assert store_label("./x/hipfrac.sqlite") == "hipfrac.sqlite"
+
+
+def test_decisions_record_the_reviewers_measurements(session):
+    store = session.store
+    first = session.item
+    session.accept()
+    hc = session.state.current_head_circle()
+    session.state.set_head_circle(hc[0], hc[1], hc[2] + 4)
+    second = session.item
+    session.accept()
+    session.reject("blurred")
+    radius = store.measurements("head_radius_mm")
+    assert set(radius) == {first.segmentation_id, second.segmentation_id}  # the rejected one has none
+    assert radius[second.segmentation_id]["alice"] == pytest.approx((hc[2] + 4) * 0.5, abs=0.01)
+    assert {"head_center_x_mm", "neck_width_mm", "neck_shaft_angle_deg"} <= set(store.quantities())
