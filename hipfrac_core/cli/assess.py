@@ -12,6 +12,13 @@ seed and the resolved prior are options of the case
 (``AssessOptions.ensemble_n`` / ``ensemble_seed`` / ``fall_prior``) and
 enter its hash.  A prior file that cannot be used is refused before anything
 is computed (exit 2, one line).
+
+Patient history (issue 14): ``--db DB [--patient KEY]`` adds a complete
+assessment to the patient's record in the case store (:func:`record_visit`)
+before the report is written, and the report then has a "Trend over visits"
+section (neck aBMD g/cm^2, T-score, neck FRI, impact force N by visit date)
+when the store holds more than one visit of the patient
+(:class:`hipfrac_core.report.Trend`).
 """
 from __future__ import annotations
 
@@ -154,12 +161,23 @@ def _dicom_patient_id(path) -> str | None:
     return pid or None
 
 
-def record_visit(a, *, db, patient_key: str | None, hip_path) -> dict:
-    """Add an assessment to its patient's record in the case store; returns ``{"patient_key", "assessment_id"}``.
+def record_visit(a, *, db, patient_key: str | None, hip_path):
+    """Add an assessment to its patient's record in the case store.
 
     The key is ``patient_key``, else a keyed hash (the store's salt) of the
     hip file's DICOM Patient ID; the ID itself is not stored.
+
+    Returns
+    -------
+    stored : dict
+        ``{"patient_key", "assessment_id", "visits"}`` (``visits``: how many
+        the store now holds for the patient).
+    trend : Trend
+        The patient's visits with this one marked, for the report (its
+        section appears with more than one visit).
     """
+    from hipfrac_core.cli.history import visit_rows
+    from hipfrac_core.report import Trend
     from hipfrac_core.store import Store
 
     with Store(db) as store:
@@ -174,7 +192,9 @@ def record_visit(a, *, db, patient_key: str | None, hip_path) -> dict:
         scan = store.add_scan(key, a.hip_image)
         date = (a.hip_image.provenance.details or {}).get("acquisition_date")
         aid = store.add_assessment(a, patient_key=key, scan_id=scan, visit_date=date)
-    return {"patient_key": key, "assessment_id": aid}
+        rows = visit_rows(store, key)
+    trend = Trend.from_history(rows, current_case_hash=a.case_hash)
+    return {"patient_key": key, "assessment_id": aid, "visits": len(trend.visits)}, trend
 
 
 def assess_and_report(patient, *, options, corrections, out, include_identifiers: bool, as_json: bool,
@@ -182,7 +202,9 @@ def assess_and_report(patient, *, options, corrections, out, include_identifiers
     """Run :func:`~hipfrac_core.assessment.assess`, write the report into ``out``, print the summary.
 
     ``out`` must have been checked with :func:`hipfrac_core.report.prepare_output_folder`
-    before anything was computed.  With ``options.ensemble_n`` the fall
+    before anything was computed.  With ``db`` a complete assessment is
+    added to the patient's record first (:func:`record_visit`) and the
+    report gets the trend of the patient's visits.  With ``options.ensemble_n`` the fall
     ensemble runs too (:func:`run_case_ensemble`; ``sensitivity`` adds the
     Sobol' indices and the measurement uncertainty).  Returns the exit code:
     0, or 1 when a step of the assessment failed (the report says which and
@@ -207,8 +229,11 @@ def assess_and_report(patient, *, options, corrections, out, include_identifiers
             timing["ensemble"] = time.perf_counter() - t0
         else:
             warnings.append("fall ensemble not run: the assessment is incomplete")
-    files = write_report(a, out, include_identifiers=include_identifiers, ensemble=ensemble)
-    stored = record_visit(a, db=db, patient_key=patient_key, hip_path=patient.hip) if db is not None and a else None
+    stored = trend = None
+    if db is not None and a:
+        # stored first: the report's trend is the store's history, this visit included
+        stored, trend = record_visit(a, db=db, patient_key=patient_key, hip_path=patient.hip)
+    files = write_report(a, out, include_identifiers=include_identifiers, ensemble=ensemble, trend=trend)
     body = a.record.get("body") or {}
     summary = {"ok": bool(a), "case_hash": a.case_hash, "failed_step": a.failed_step, "reason": a.reason,
                "route": body.get("route"), "files": {k: str(v) for k, v in files.items()},
@@ -223,7 +248,8 @@ def assess_and_report(patient, *, options, corrections, out, include_identifiers
         print(f"report written to {out}: " + ", ".join(p.name for p in files.values()), file=sys.stderr)
         print(f"case {a.case_hash}")
         if stored is not None:
-            print(f"added to the record of patient {stored['patient_key']} in {db}")
+            print(f"added to the record of patient {stored['patient_key']} in {db} "
+                  f"({stored['visits']} visit(s) stored)")
         if body.get("route_label"):
             print(f"body: {body['route_label']}")
         for case, fri in summary["fri"].items():

@@ -1,7 +1,13 @@
 """``hipfrac history PATIENT_KEY``: a patient's stored assessments by visit date (case store).
 
-Prints one line per assessment (visit date, neck aBMD, FRI per ROI of the
-subject-specific case, case hash), or with ``--json`` one object.  The
+Prints one line per assessment (visit date, neck aBMD, T-score, FRI per ROI
+of the subject-specific case, impact force, case hash), or with ``--json``
+one object: ``{"ok", "patient_key", "assessments": [...]}``, each assessment
+a :meth:`Store.history` row (``visit_date`` YYYY-MM-DD, ``neck_abmd_g_cm2``
+g/cm^2, ``fri`` per load case and ROI, ``loads`` per load case in N) plus
+``t_score`` (SD) and ``impact_force_N`` (N, the subject-specific case's
+peak impact force) -- see :func:`visit_rows`, which the report's trend and
+the GUI read too.  The
 patient is the pseudonymous key the store uses (``hipfrac qa add`` prints
 it); ``--patient-id`` derives it from a DICOM Patient ID with the store's
 salt (the ID is not stored).
@@ -11,10 +17,47 @@ The lead registers this module in :mod:`hipfrac_core.cli` (``SUBCOMMANDS``).
 from __future__ import annotations
 
 import argparse
+import json
 
 from hipfrac_core.cli.common import emit_json
 
-__all__ = ["register", "run"]
+__all__ = ["register", "run", "visit_rows"]
+
+
+def _stored_t_scores(store, patient_key: str) -> dict[int, float | None]:
+    """assessment id -> femoral-neck T-score (SD) of the stored report (``bmd.t_score.value``).
+
+    ``Store.history`` rows do not carry the T-score; the stored
+    (de-identified) report does.  Read here, not recomputed: the reference
+    population is an option of the case.
+    """
+    from sqlalchemy import select
+
+    t = store.tables["assessments"]
+    with store.engine.connect() as conn:
+        got = conn.execute(select(t.c.id, t.c.report_json).where(t.c.patient_key == patient_key)).all()
+    out: dict[int, float | None] = {}
+    for aid, text in got:
+        ts = ((json.loads(text) if text else {}).get("bmd") or {}).get("t_score") or {}
+        out[int(aid)] = ts.get("value")
+    return out
+
+
+def visit_rows(store, patient_key: str) -> list[dict]:
+    """A patient's assessments by visit date: :meth:`Store.history` rows plus ``t_score`` and ``impact_force_N``.
+
+    ``t_score`` (SD) comes from the stored report; ``impact_force_N`` (N) is
+    the subject-specific load case's peak impact force (``loads``).  Visit
+    dates are YYYY-MM-DD (the store's).
+    """
+    rows = store.history(patient_key)
+    ts = _stored_t_scores(store, patient_key) if any("t_score" not in r for r in rows) else {}
+    out = []
+    for r in rows:
+        force = ((r.get("loads") or {}).get("subject_specific") or {}).get("impact_force_N")
+        out.append({**r, "t_score": r["t_score"] if "t_score" in r else ts.get(int(r["id"])),
+                    "impact_force_N": force})
+    return out
 
 
 def register(sub) -> None:
@@ -36,7 +79,7 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("give either PATIENT_KEY or --patient-id (one of the two)")
     with Store(args.db) as store:
         key = args.patient_key or store.patient_key(args.patient_id)
-        rows = store.history(key)
+        rows = visit_rows(store, key)
     if args.json:
         emit_json({"ok": True, "patient_key": key, "assessments": rows})
         return 0
@@ -47,5 +90,8 @@ def run(args: argparse.Namespace) -> int:
         fri = (r["fri"] or {}).get("subject_specific") or {}
         fri_txt = ", ".join(f"{k} {v:.2f}" for k, v in sorted(fri.items())) or "no FRI"
         abmd = "-" if r["neck_abmd_g_cm2"] is None else f"{r['neck_abmd_g_cm2']:.3f} g/cm^2"
-        print(f"{r['visit_date'] or 'no date':10s}  neck aBMD {abmd:14s}  FRI {fri_txt}  case {r['case_hash'][:12]}")
+        tsc = "-" if r["t_score"] is None else f"{r['t_score']:.1f} SD"
+        force = "-" if r["impact_force_N"] is None else f"{r['impact_force_N']:.0f} N"
+        print(f"{r['visit_date'] or 'no date':10s}  neck aBMD {abmd:14s}  T-score {tsc:8s}  FRI {fri_txt}  "
+              f"impact force {force}  case {r['case_hash'][:12]}")
     return 0

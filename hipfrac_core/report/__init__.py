@@ -11,6 +11,14 @@ and report.json the SHA-256 of its siblings, so :func:`read_report_set` can
 tell a mixed or incomplete set (:mod:`hipfrac_core.report.report_set`).
 Reports are de-identified unless ``include_identifiers`` (no patient ID,
 DICOM name/ID/birth date or image paths).
+
+Patient history (issue 14): ``trend=`` (a :class:`~hipfrac_core.report.trend.Trend`
+of the patient's visits, this one included, built by the caller from the
+case store) adds a "Trend over visits" section -- a plot and a table of
+neck aBMD and neck FRI by visit date -- to the PDF and HTML, and ``trend``
+to report.json, when it has more than one visit.  Its visit dates are the
+only dates of the patient a report shows, because the clinician asked for
+the history (:mod:`hipfrac_core.report.trend`).
 """
 from __future__ import annotations
 
@@ -23,9 +31,10 @@ from hipfrac_core.errors import InputError
 from hipfrac_core.io_utils import safe_join, to_jsonable
 from hipfrac_core.report.publish import check_target, publish_folder
 from hipfrac_core.report.report_set import is_report_file, read_report_set, sibling_digests
+from hipfrac_core.report.trend import Trend
 
 __all__ = ["write_report", "build_report_dict", "validate_report", "load_schema", "prepare_output_folder",
-           "read_report_set", "REPORT_FILES"]
+           "read_report_set", "REPORT_FILES", "Trend"]
 
 REPORT_FILES = {"json": "report.json", "pdf": "report.pdf", "html": "report.html"}
 
@@ -47,13 +56,20 @@ def validate_report(rep: dict) -> None:
     jsonschema.Draft202012Validator(load_schema()).validate(rep)
 
 
-def build_report_dict(assessment, *, include_identifiers: bool = False, files=(), ensemble=None) -> dict:
+def build_report_dict(assessment, *, include_identifiers: bool = False, files=(), ensemble=None,
+                      trend: Trend | None = None) -> dict:
     """The report JSON: the assessment record (de-identified unless asked) plus report metadata.
 
     ``ensemble``: the fall-ensemble object of this case (``EnsembleResult.to_dict()``
     plus ``case_hash``, e.g. :func:`hipfrac_core.ensemble.run_case_ensemble`),
     stored as ``ensemble`` with its caveat in ``report.ensemble_meaning``.  One
     of another case (a different ``case_hash``) raises ``ValueError``.
+
+    ``trend``: the patient's visits (:class:`Trend`, this one included);
+    stored as ``trend`` (visit dates ``YYYY-MM-DD``, neck aBMD g/cm^2,
+    T-score SD, neck FRI, impact force N) only when it has more than one
+    visit.  A trend that does not mark this assessment's visit raises
+    ``ValueError`` (it would be another patient's or another case's).
     """
     from hipfrac_core.report import content as C
 
@@ -68,6 +84,10 @@ def build_report_dict(assessment, *, include_identifiers: bool = False, files=()
                              f"{assessment.case_hash}")
         rep["ensemble"] = to_jsonable(dict(ensemble))
         rep["report"]["ensemble_meaning"] = C.ENSEMBLE_CAVEAT
+    if trend is not None and trend.shown:
+        if not any(v.current for v in trend.visits):
+            raise ValueError("the trend does not include this assessment's visit (no visit is marked current)")
+        rep["trend"] = to_jsonable(trend.to_dict())
     validate_report(rep)
     return rep
 
@@ -94,14 +114,16 @@ def prepare_output_folder(out_dir) -> Path:
 
 
 def write_report(assessment, out_dir, *, include_identifiers: bool = False,
-                 formats=("json", "pdf", "html"), ensemble=None) -> dict[str, Path]:
+                 formats=("json", "pdf", "html"), ensemble=None, trend: Trend | None = None) -> dict[str, Path]:
     """Publish report.json / report.pdf / report.html for ``assessment`` as the contents of ``out_dir``.
 
     Everything is rendered in memory first; then the files replace the
     folder's earlier report set all together or not at all (see
     :mod:`hipfrac_core.report.publish`).  Units are in every label of the PDF/HTML.
     ``ensemble`` (see :func:`build_report_dict`) adds the fall-ensemble
-    section to the PDF and HTML and ``ensemble`` to report.json.
+    section to the PDF and HTML and ``ensemble`` to report.json; ``trend``
+    (see :func:`build_report_dict`) the "Trend over visits" section and
+    ``trend``, when it has more than one visit.
 
     Returns
     -------
@@ -127,7 +149,7 @@ def write_report(assessment, out_dir, *, include_identifiers: bool = False,
     # refuse a folder that cannot take the set before the (slow) rendering
     prepare_output_folder(out)
     rep = build_report_dict(assessment, include_identifiers=include_identifiers,
-                            files=[REPORT_FILES[f] for f in formats], ensemble=ensemble)
+                            files=[REPORT_FILES[f] for f in formats], ensemble=ensemble, trend=trend)
     rep = to_jsonable(rep)
     figs = all_figures(assessment, rep) if {"pdf", "html"} & set(formats) else {}
     payload = {}

@@ -18,13 +18,15 @@ force history and FRI plots are drawn from the JSON record alone.
 """
 from __future__ import annotations
 
+import datetime as dt
 import io
 import tempfile
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["overlay_png", "heatmap_png", "force_history_png", "fri_bars_png", "ensemble_png", "all_figures",
+__all__ = ["overlay_png", "heatmap_png", "force_history_png", "fri_bars_png", "ensemble_png", "trend_png",
+           "all_figures",
            "CASE_LABELS", "ENSEMBLE_CASE_LABELS", "ENSEMBLE_CASE_COLOURS",
            "report_crop_box", "pad_to_aspect", "REPORT_CROP_MARGIN_MM", "PAD_RGB"]
 
@@ -248,8 +250,53 @@ def ensemble_png(record: dict) -> bytes | None:
     return _png(fig)
 
 
+def trend_png(record: dict) -> bytes | None:
+    """Neck aBMD (g/cm^2, left axis) and neck FRI (-, right axis) against visit date; None without a trend.
+
+    Drawn from the record's ``trend.visits`` alone.  The x axis is the visit
+    date when every visit has one, else the visit number (a scan without a
+    date cannot be placed in time).
+    """
+    visits = (record.get("trend") or {}).get("visits") or []
+    if len(visits) < 2:
+        return None
+    plt = _plt()
+    dates = [v.get("visit_date") for v in visits]
+    if all(dates):
+        x = [dt.date.fromisoformat(d[:10]) for d in dates]
+        xlabel = "visit date"
+    else:
+        x = list(range(1, len(visits) + 1))
+        xlabel = "visit number (not every scan has a date)"
+
+    def col(key):
+        return np.array([np.nan if v.get(key) is None else float(v[key]) for v in visits], float)
+
+    abmd, fri = col("neck_abmd_g_cm2"), col("neck_fri")
+    cur = np.array([bool(v.get("current")) for v in visits])
+    fig, ax = plt.subplots(figsize=(5.2, 2.3))
+    ax.plot(x, abmd, "-", color="tab:blue", lw=1)
+    for i, xi in enumerate(x):
+        ax.plot([xi], [abmd[i]], "o", color="tab:blue", mfc="tab:blue" if cur[i] else "white", ms=5)
+    ax.set_ylabel("neck aBMD (g/cm$^2$)", color="tab:blue")
+    ax.set_xlabel(xlabel)
+    ax2 = ax.twinx()
+    ax2.plot(x, fri, "-", color="tab:red", lw=1)
+    for i, xi in enumerate(x):
+        ax2.plot([xi], [fri[i]], "s", color="tab:red", mfc="tab:red" if cur[i] else "white", ms=5)
+    ax2.axhline(1.0, color="tab:red", lw=0.8, ls=":")
+    ax2.set_ylabel("neck FRI (-)", color="tab:red")
+    finite = fri[np.isfinite(fri)]
+    ax2.set_ylim(0, max(1.1, 1.15 * float(finite.max())) if finite.size else 1.1)
+    if not all(dates):
+        ax.set_xticks(x)
+    fig.autofmt_xdate(rotation=30)
+    ax.grid(alpha=0.3)
+    return _png(fig)
+
+
 def all_figures(assessment, record: dict) -> dict[str, bytes | None]:
     """Every report figure by name (None where unavailable)."""
     return {"overlay": overlay_png(assessment), "heatmap": heatmap_png(assessment),
             "force_history": force_history_png(record), "fri_bars": fri_bars_png(record),
-            "ensemble": ensemble_png(record)}
+            "ensemble": ensemble_png(record), "trend": trend_png(record)}

@@ -9,6 +9,7 @@ import base64
 import html
 
 from hipfrac_core.report import content as C
+from hipfrac_core.report import trend as T
 from hipfrac_core.report.report_set import HTML_META_NAME
 
 __all__ = ["build_html"]
@@ -62,6 +63,13 @@ def _ensemble_parts(rep: dict, figures: dict) -> list[str]:
     return parts
 
 
+def _trend_parts(rep: dict, figures: dict) -> list[str]:
+    """The "Trend over visits" section (only when the report has a trend); same content as the PDF's."""
+    return [f"<h2>{_e(T.TREND_TITLE)}</h2>", f"<p>{_e(T.TREND_NOTE)}</p>",
+            _img(figures.get("trend"), "neck aBMD and neck FRI over the visits"),
+            f"<p class=\"small\">{_e(T.TREND_FIGURE_CAPTION)}</p>", _table(T.trend_rows(rep), header=True)]
+
+
 def build_html(rep: dict, figures: dict) -> bytes:
     """Render the report JSON ``rep`` and PNG ``figures`` as a self-contained HTML page (UTF-8 bytes)."""
     sw = rep.get("software", {})
@@ -87,6 +95,8 @@ def build_html(rep: dict, figures: dict) -> bytes:
               "<h2>Loads from the fall simulation</h2><div class=\"row\"><div>", _table(C.load_rows(rep)),
               "</div><div>", _img(figures.get("force_history"), "force history"), "</div></div>",
               "<h2>FRI by region and load case</h2>", _img(figures.get("fri_bars"), "FRI bars")]
+    if rep.get("trend"):
+        parts += _trend_parts(rep, figures)
     if rep.get("ensemble"):
         parts += _ensemble_parts(rep, figures)
     parts += ["<h2>Warnings</h2><ul>"]

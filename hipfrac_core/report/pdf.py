@@ -8,7 +8,9 @@ effective mass, K, C), force history and FRI plots, warnings, limitations
 software version and provenance.  With a fall ensemble
 (``rep["ensemble"]``) a further section follows the FRI plots: the FRI
 distribution figure, its table, what was varied, and the caveat that the
-share of falls past yield is not a fracture probability.
+share of falls past yield is not a fracture probability.  With a patient
+history (``rep["trend"]``, more than one visit) a "Trend over visits"
+section follows: neck aBMD and neck FRI by visit date (plot and table).
 """
 from __future__ import annotations
 
@@ -16,6 +18,7 @@ import io
 from xml.sax.saxutils import escape
 
 from hipfrac_core.report import content as C
+from hipfrac_core.report import trend as T
 from hipfrac_core.report.report_set import pdf_subject
 
 __all__ = ["build_pdf"]
@@ -93,6 +96,19 @@ def _ensemble_story(rep: dict, figures: dict, styles, W: float, P) -> list:
     return out
 
 
+def _trend_story(rep: dict, figures: dict, styles, W: float, P) -> list:
+    """The "Trend over visits" section (only called when the report has a trend)."""
+    from reportlab.lib.units import mm
+    from reportlab.platypus import KeepTogether, Paragraph, Spacer
+
+    out = [Paragraph(escape(T.TREND_TITLE), styles["H2"]), P(T.TREND_NOTE)]
+    if figures.get("trend"):
+        out += [_image(figures["trend"], 110 * mm, styles), P(T.TREND_FIGURE_CAPTION, "Small")]
+    widths = [26 * mm, 32 * mm, 24 * mm, 24 * mm, 28 * mm, 22 * mm]
+    out += [Spacer(1, 3), _table(_wrap_rows(T.trend_rows(rep), styles, header=True), widths, header=True)]
+    return [KeepTogether(out)]
+
+
 def build_pdf(rep: dict, figures: dict) -> bytes:
     """Render the report JSON ``rep`` and PNG ``figures`` as a PDF (bytes)."""
     from reportlab.lib.pagesizes import A4
@@ -140,6 +156,8 @@ def build_pdf(rep: dict, figures: dict) -> bytes:
                     colWidths=[88 * mm, W - 88 * mm], style=[("VALIGN", (0, 0), (-1, -1), "TOP")])]
     if figures.get("fri_bars"):
         story += [Paragraph("FRI by region and load case", styles["H2"]), _image(figures["fri_bars"], 95 * mm, styles)]
+    if rep.get("trend"):
+        story += _trend_story(rep, figures, styles, W, P)
     if rep.get("ensemble"):
         story += _ensemble_story(rep, figures, styles, W, P)
     warns = C.user_warnings(rep)
