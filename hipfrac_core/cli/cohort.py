@@ -1,4 +1,4 @@
-"""``hipfrac cohort MANIFEST.csv --out DIR``: assess every patient of a manifest on Dask, then the statistics.
+"""``hipfrac cohort MANIFEST.csv --out DIR [--db DB]``: assess every patient of a manifest on Dask, then the statistics.
 
 Resumable by content: a patient is skipped only when DIR/patients holds its
 result for the same inputs (case hash of the image files, the manifest row
@@ -10,9 +10,21 @@ refit, Fig. 6.10, ROC).  ``--ensemble N`` also simulates N plausible falls per
 patient: per-ROI shares of falls past yield (FRI > 1) and median FRIs join
 the table, and Table 6.8 adds the AUC and OR of the neck share.
 
-Exit codes: 0 when every patient has a result; 3 when the run finished but
+``--db DB`` (a case store, as ``hipfrac qa``) applies each scan's newest
+segmentation review: a corrected scan is assessed with the review's
+corrections, an accepted, open or unreviewed one automatically, and a
+rejected one is not assessed -- recorded with ``status = "rejected"`` and
+who rejected it, when and why, counted in ``n_rejected`` (not a failure).
+The decision is part of the case, so a re-run after new reviews re-runs
+exactly the patients whose decision changed.  Each new successful
+assessment joins the patient's history in the store (once per case hash;
+the patient is the store's keyed hash of ``patient_id``, which is not
+stored).
+
+Exit codes: 0 when every patient has a result (a rejected scan counts as one); 3 when the run finished but
 some patients failed (each recorded with its error; ``"ok": false`` and
-``n_failed`` in the JSON); 2 when the input was refused (nothing written);
+``n_failed`` in the JSON); 2 when the input was refused (nothing written;
+also a store hipfrac cannot open, e.g. one written by a newer hipfrac);
 1 for a bug.
 """
 from __future__ import annotations
@@ -45,6 +57,10 @@ def register(sub) -> None:
                        description=__doc__.split("\n\n")[1] if __doc__ else None)
     p.add_argument("manifest", metavar="MANIFEST.csv", help="one row per patient (see hipfrac_core.cohort.manifest)")
     p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--db", default=None, metavar="PATH|URL",
+                   help="case store (a SQLite file or a postgresql:// URL, as hipfrac qa) whose segmentation "
+                        "reviews decide each scan: corrected -> its corrections, rejected -> not assessed; new "
+                        "assessments join the patients' history")
     eng = p.add_mutually_exclusive_group()
     eng.add_argument("--workers", type=int, default=2, metavar="N",
                      help="LocalCluster worker processes (0 = in-process, no Dask); default 2")
@@ -74,17 +90,25 @@ def run(args) -> int:
     from hipfrac_core.cohort.runner import run_cohort
     from hipfrac_core.errors import HipfracError
 
+    store = None
     try:
         rows = read_manifest(args.manifest)
         options = options_from_args(args, **ensemble_options_from_args(args))
+        if args.db is not None:
+            from hipfrac_core.cohort.reviews import open_store
+
+            store = open_store(args.db)
         res = run_cohort(rows, args.out, options=options, workers=args.workers, scheduler=args.scheduler,
                          processes=not args.threads, fmt=args.format, retry_failed=args.retry_failed,
                          progress=not args.no_progress, manifest_dir=Path(args.manifest).resolve().parent,
-                         include_paths=args.include_paths)
+                         include_paths=args.include_paths, store=store)
     except (HipfracError, OSError) as e:
         from hipfrac_core.cli.common import os_error_message
 
         return fail(str(e) if isinstance(e, HipfracError) else os_error_message(e), as_json=args.json)
+    finally:
+        if store is not None:
+            store.close()
     out = res.to_dict()
     if not args.no_stats:
         from hipfrac_core.cohort.summary import write_statistics
@@ -102,7 +126,10 @@ def run(args) -> int:
         emit_json({"ok": ok, **out})
     else:
         changed = f", {len(res.reruns)} re-run for changed inputs" if res.reruns else ""
-        print(f"{res.n_ok} ok, {res.n_failed} failed, {res.n_skipped} skipped (same inputs done earlier){changed}; "
+        rejected = f", {res.n_rejected} rejected (segmentation rejected in review)" \
+            if args.db is not None or res.n_rejected else ""
+        print(f"{res.n_ok} ok, {res.n_failed} failed{rejected}, {res.n_skipped} skipped (same inputs done earlier)"
+              f"{changed}; "
               f"{res.patients_per_minute:.1f} patients/min on {res.engine}; table {res.table_path}", file=sys.stderr)
     # 0: every patient has a result; 3: the run finished but some patients failed (each recorded with its error)
     return 0 if ok else EXIT_FAILED_PATIENTS

@@ -29,6 +29,15 @@ Design
   connects to an existing Dask scheduler (a hospital cluster), whose workers
   and the client must both see the image paths.  A worker that dies takes
   only its patient down (recorded as an error).
+* Segmentation reviews (``store=``, ``hipfrac cohort --db``): the client
+  looks up each row's newest review in the case store before dispatch
+  (:mod:`hipfrac_core.cohort.reviews`).  A corrected scan is assessed with
+  the review's corrections; a rejected one is not assessed and is recorded
+  with ``status = "rejected"`` and the reason (not a failure).  The
+  decision is part of the row's case inputs, so a re-run after new reviews
+  re-runs exactly the patients whose decision changed.  Each result carries
+  a ``qa_review`` block; each newly computed successful assessment joins
+  the patient's history in the store (once per case hash).
 
 >>> import tempfile
 >>> rows = [ManifestRow(patient_id=f"P{i}", hip="h.dcm", sex="female", height_m=1.6, mass_kg=50.0 + 10 * i)
@@ -59,7 +68,8 @@ from typing import Callable, Iterable, Mapping
 
 import pandas as pd
 
-from hipfrac_core.case import case_hash, explain_difference
+from hipfrac_core.case import case_hash
+from hipfrac_core.cohort import reviews
 from hipfrac_core.cohort.manifest import ManifestRow
 from hipfrac_core.errors import HipfracError, InputError
 from hipfrac_core.io_utils import atomic_write_bytes, atomic_write_text, safe_join
@@ -78,6 +88,9 @@ class CohortRun:
 
     ``reruns`` maps the ID of each patient that had an earlier result for
     other inputs to the reason it was run again ("hip image changed").
+    ``n_rejected``: patients whose segmentation a reviewer rejected (not
+    assessed, not failures; also counted in ``n_skipped`` when their
+    rejection was recorded by an earlier run).
     """
 
     out_dir: Path
@@ -91,6 +104,7 @@ class CohortRun:
     engine: str
     table: pd.DataFrame
     reruns: Mapping[str, str] = field(default_factory=dict)
+    n_rejected: int = 0
 
     @property
     def patients_per_minute(self) -> float:
@@ -99,7 +113,8 @@ class CohortRun:
     def to_dict(self) -> dict:
         return {"out_dir": str(self.out_dir), "table": str(self.table_path), "n_total": self.n_total,
                 "n_ok": self.n_ok, "n_failed": self.n_failed, "n_skipped": self.n_skipped,
-                "n_run": self.n_run, "n_changed": len(self.reruns), "elapsed_s": self.elapsed_s,
+                "n_run": self.n_run, "n_rejected": self.n_rejected, "n_changed": len(self.reruns),
+                "elapsed_s": self.elapsed_s,
                 "engine": self.engine, "patients_per_minute": self.patients_per_minute}
 
 
@@ -223,6 +238,11 @@ def _flat_row(res: dict) -> dict:
            "error_kind": res.get("error_kind"), "case_hash": res.get("case_hash"),
            "sex": m.get("sex"), "age_years": m.get("age_years"), "height_m": m.get("height_m"),
            "mass_kg": m.get("mass_kg"), "fracture": m.get("fracture")}
+    if "reason" in res:  # a rejected scan: why it has no numbers
+        row["reason"] = res["reason"]
+    if "qa_review" in res:  # a run with a case store (--db): the review decision it used
+        qa = res["qa_review"] or {}
+        row["qa_review_status"], row["qa_review_item"] = qa.get("status"), qa.get("item")
     row.update(res.get("row") or {})
     row["elapsed_s"] = res.get("elapsed_s")
     return row
@@ -278,15 +298,19 @@ class _Plan:
     """What the client decided for one row before dispatch."""
 
     row: ManifestRow
-    action: str  # "skip", "run" or "refuse" (inputs unreadable: recorded as a failure, not dispatched)
+    # "skip", "run", "refuse" (inputs unreadable: recorded as a failure, not dispatched) or "reject" (a reviewer
+    # rejected the segmentation: recorded, not dispatched)
+    action: str
     case_hash: str | None = None
     case_inputs: dict | None = None
     reason: str | None = None  # why a row with an earlier result runs again
     error: BaseException | None = None
+    decision: reviews.ReviewDecision | None = None
+    corrections: tuple = ()  # the corrected review's, for the per-patient function
 
 
 def _plan_row(row: ManifestRow, out: Path, case_inputs: Callable[[ManifestRow], dict],
-              skip_status: set[str], stored_manifest: dict) -> _Plan:
+              skip_status: set[str], stored_manifest: dict, store=None) -> _Plan:
     prev = _read_previous(patient_json_path(out, row.patient_id))
     try:
         inputs = case_inputs(row)
@@ -296,18 +320,28 @@ def _plan_row(row: ManifestRow, out: Path, case_inputs: Callable[[ManifestRow], 
                 and prev.get("case_hash") is None and prev.get("manifest") == stored_manifest):
             return _Plan(row, "skip")
         return _Plan(row, "refuse", error=e)
+    decision, corrections = None, ()
+    if store is not None:
+        try:  # a review the run cannot use (a malformed correction) is refused afresh each run: it may be fixed
+            decision = reviews.row_decision(store, row.patient_id, inputs["images"]["hip"]["sha256"])
+            corrections = decision.corrections() if decision is not None else ()
+        except _REFUSALS as e:
+            return _Plan(row, "refuse", error=e, decision=decision)
+        inputs = reviews.with_decision(inputs, decision)
+    action = "reject" if decision is not None and decision.rejected else "run"
+    plan = functools.partial(_Plan, row, case_inputs=inputs, decision=decision, corrections=corrections)
     chash = case_hash(inputs)
     if prev is None:
-        return _Plan(row, "run", chash, inputs)
+        return plan(action, chash)
     if prev.get("case_hash") == chash:
-        return _Plan(row, "skip" if prev.get("status") in skip_status else "run", chash, inputs)
+        return plan("skip" if prev.get("status") in skip_status else action, chash)
     if prev.get("case_inputs"):
-        reason = explain_difference(prev["case_inputs"], inputs)
+        reason = reviews.explain_row_difference(prev["case_inputs"], inputs)
     elif prev.get("status") == "error" and "case_hash" in prev:
         reason = "its inputs could not be read last time"
     else:
         reason = "the earlier result has no case hash (written by an older hipfrac)"
-    return _Plan(row, "run", chash, inputs, reason=reason)
+    return plan(action, chash, reason=reason)
 
 
 def run_cohort(rows: list[ManifestRow], out_dir, *, func: Callable[[ManifestRow], dict] | None = None,
@@ -315,7 +349,7 @@ def run_cohort(rows: list[ManifestRow], out_dir, *, func: Callable[[ManifestRow]
                workers: int = 2, scheduler: str | None = None, processes: bool = True,
                fmt: str = "csv", retry_failed: bool = False, progress: bool = True,
                on_result: Callable[[dict], None] | None = None, manifest_dir=None,
-               include_paths: bool = False, scheduler_timeout_s: float = 20.0) -> CohortRun:
+               include_paths: bool = False, scheduler_timeout_s: float = 20.0, store=None) -> CohortRun:
     """Run ``func`` over ``rows``, writing per-patient JSON and the results table under ``out_dir``.
 
     Parameters
@@ -355,6 +389,10 @@ def run_cohort(rows: list[ManifestRow], out_dir, *, func: Callable[[ManifestRow]
         Store the absolute image paths instead (opt-in).
     scheduler_timeout_s : float
         How long to try to reach ``scheduler``.
+    store : hipfrac_core.store.Store, optional
+        The case store whose segmentation reviews decide each row (see
+        module doc; only with the default ``func``).  The client is its
+        only user; the caller opens and closes it.
 
     Raises
     ------
@@ -375,6 +413,9 @@ def run_cohort(rows: list[ManifestRow], out_dir, *, func: Callable[[ManifestRow]
             case_inputs = functools.partial(worker.row_case_inputs, options=options)
     elif options is not None:
         raise TypeError("options= configures the default per-patient function; a custom func carries its own")
+    elif store is not None:
+        raise TypeError("store= gives the default per-patient function its review corrections; a custom func "
+                        "cannot take them")
     base = Path(manifest_dir) if manifest_dir is not None else default_manifest_dir(rows)
     if case_inputs is None:
         case_inputs = functools.partial(manifest_case_inputs, base_dir=base)
@@ -384,7 +425,7 @@ def run_cohort(rows: list[ManifestRow], out_dir, *, func: Callable[[ManifestRow]
     try:
         return _run(rows, out, func, case_inputs, client=client, workers=workers, scheduler=scheduler,
                     processes=processes, fmt=fmt, retry_failed=retry_failed, progress=progress,
-                    on_result=on_result, base=base, include_paths=include_paths)
+                    on_result=on_result, base=base, include_paths=include_paths, store=store)
     finally:
         if client is not None:
             client.close()
@@ -419,44 +460,84 @@ def _connect_scheduler(address: str, timeout_s: float):
                               "check that it runs and that the address is right") from None
 
 
+def _rejected_result(row: ManifestRow, decision: reviews.ReviewDecision, *, run_token: str) -> dict:
+    """The result of a patient whose segmentation a reviewer rejected: not assessed, with the reason."""
+    return {"status": "rejected", "error": None, "error_kind": None, "reason": decision.rejection_reason(),
+            "traceback": None, "row": {}, "record": None, "patient_id": row.patient_id, "elapsed_s": 0.0,
+            "run_token": run_token, "manifest": row.to_dict()}
+
+
+def _computed_case(plan: _Plan, rec) -> tuple[str | None, dict | None]:
+    """The row's case hash and inputs of what was computed, or (None, None) when it is the planned case.
+
+    ``assess`` hashes its own inputs, which are the row's without the review
+    status (:func:`~hipfrac_core.cohort.reviews.assessment_inputs`).
+    """
+    ran = rec.get("case_hash") if isinstance(rec, dict) else None
+    if ran is None or plan.case_inputs is None:
+        return None, None
+    planned = plan.case_hash
+    if reviews.REVIEW_PART in plan.case_inputs:
+        planned = case_hash(reviews.assessment_inputs(plan.case_inputs))
+    if ran == planned:
+        return None, None
+    inputs = rec.get("case_inputs")
+    if isinstance(inputs, dict) and reviews.REVIEW_PART in plan.case_inputs:
+        inputs = {**inputs, reviews.REVIEW_PART: plan.case_inputs[reviews.REVIEW_PART]}
+        return case_hash(inputs), inputs
+    return ran, inputs
+
+
 def _run(rows, out: Path, func, case_inputs, *, client, workers, scheduler, processes, fmt, retry_failed, progress,
-         on_result, base, include_paths) -> CohortRun:
+         on_result, base, include_paths, store) -> CohortRun:
     (out / "patients").mkdir(parents=True, exist_ok=True)
     # stored: relative paths unless include_paths; shown on stderr: always relative (logs outlive the run)
     shown = {r.patient_id: _path_replacer(r, base) for r in rows}
     fixers = {r.patient_id: (lambda o: o) if include_paths else shown[r.patient_id] for r in rows}
-    skip_status = {"ok"} if retry_failed else {"ok", "error"}
+    # a recorded rejection stands until the review changes (it is a decision, not a failure to retry)
+    skip_status = {"ok", "rejected"} if retry_failed else {"ok", "error", "rejected"}
     token = uuid.uuid4().hex[:12]
     t0 = time.perf_counter()  # the client's hashing is part of the run's cost, so it is inside the timing
-    plans = [_plan_row(r, out, case_inputs, skip_status, fixers[r.patient_id](r.to_dict())) for r in rows]
+    plans = [_plan_row(r, out, case_inputs, skip_status, fixers[r.patient_id](r.to_dict()), store) for r in rows]
     todo = [p for p in plans if p.action == "run"]
     refused = [p for p in plans if p.action == "refuse"]
+    rejected = [p for p in plans if p.action == "reject"]
     n_run = len(todo) + len(refused)
     by_id = {p.row.patient_id: p for p in plans}
-    reruns = {p.row.patient_id: p.reason for p in plans if p.action == "run" and p.reason}
+    reruns = {p.row.patient_id: p.reason for p in plans if p.action in ("run", "reject") and p.reason}
     from tqdm import tqdm
 
-    bar = tqdm(total=n_run, file=sys.stderr, disable=not progress, unit="patient", desc="cohort")
+    bar = tqdm(total=n_run + len(rejected), file=sys.stderr, disable=not progress, unit="patient", desc="cohort")
     for pid, why in reruns.items():
         bar.write(f"{pid}: re-run: {why}", file=sys.stderr)
 
     def done(res: dict) -> None:
         plan = by_id[res["patient_id"]]
         rec = res.get("record")
-        ran = rec.get("case_hash") if isinstance(rec, dict) else None
-        if ran is not None and ran != plan.case_hash:
+        ran, ran_inputs = _computed_case(plan, rec)
+        if ran is not None:
             # An image was replaced while the patient ran: record the case that was computed.
-            res.update(case_hash=ran, case_inputs=rec.get("case_inputs"))
+            res.update(case_hash=ran, case_inputs=ran_inputs)
             bar.write(f"{res['patient_id']}: its inputs changed while it ran; the result is for the inputs "
                       "it read", file=sys.stderr)
         else:
             res.update(case_hash=plan.case_hash, case_inputs=plan.case_inputs)
+        if store is not None:
+            qa = plan.decision.to_dict() if plan.decision is not None else None
+            res["qa_review"] = qa
+            if isinstance(rec, dict):
+                rec["qa_review"] = qa
         res = fixers[res["patient_id"]](res)
+        if store is not None and res["status"] == "ok" and isinstance(res.get("record"), dict):
+            # before the JSON: a store that fails here leaves the patient to run again, not missing from history
+            reviews.record_in_history(store, res["patient_id"], res["record"])
         _write_result(out, res)
         if on_result is not None:
             on_result(res)
         bar.update(1)
-        if res["status"] != "ok":
+        if res["status"] == "rejected":
+            bar.write(f"{res['patient_id']}: not assessed: {res['reason']}", file=sys.stderr)
+        elif res["status"] != "ok":
             what = "unexpected error (a bug; the traceback is in its patient JSON)" \
                 if res.get("error_kind") == "bug" else "failed"
             bar.write(f"patient {res['patient_id']}: {what}: {shown[res['patient_id']](res['error'])}",
@@ -466,12 +547,16 @@ def _run(rows, out: Path, func, case_inputs, *, client, workers, scheduler, proc
     try:
         for p in refused:
             done(_error_result(p.row, p.error, run_token=token, elapsed_s=0.0, tb=None))
+        for p in rejected:
+            done(_rejected_result(p.row, p.decision, run_token=token))
         rows_todo = [p.row for p in todo]
+        # a corrected review's corrections travel with its row's function (the store stays in the client)
+        funcs = [functools.partial(func, corrections=p.corrections) if p.corrections else func for p in todo]
         if rows_todo and scheduler is None and workers == 0:
-            for r in rows_todo:
-                done(safe_call(func, r, token))
+            for f, r in zip(funcs, rows_todo):
+                done(safe_call(f, r, token))
         elif rows_todo:
-            engine = _run_dask(rows_todo, func, token, done, workers=workers, client=client, scheduler=scheduler,
+            engine = _run_dask(rows_todo, funcs, token, done, workers=workers, client=client, scheduler=scheduler,
                                processes=processes)
     finally:
         bar.close()
@@ -480,11 +565,13 @@ def _run(rows, out: Path, func, case_inputs, *, client, workers, scheduler, proc
         table_path = _write_table(df, out, fmt)
     n_ok = int((df["status"] == "ok").sum()) if len(df) else 0
     n_failed = int((df["status"] == "error").sum()) if len(df) else 0
-    return CohortRun(out, table_path, len(rows), n_ok, n_failed, len(rows) - n_run, n_run, elapsed, engine, df,
-                     reruns)
+    n_rejected = int((df["status"] == "rejected").sum()) if len(df) else 0
+    n_skipped = len(rows) - n_run - len(rejected)
+    return CohortRun(out, table_path, len(rows), n_ok, n_failed, n_skipped, n_run, elapsed, engine, df,
+                     reruns, n_rejected)
 
 
-def _run_dask(todo, func, token, done, *, workers: int, client, scheduler: str | None, processes: bool) -> str:
+def _run_dask(todo, funcs, token, done, *, workers: int, client, scheduler: str | None, processes: bool) -> str:
     from dask.distributed import Client, LocalCluster, as_completed
 
     cluster = None
@@ -503,7 +590,7 @@ def _run_dask(todo, func, token, done, *, workers: int, client, scheduler: str |
         engine = f"dask LocalCluster({workers} {'processes' if processes else 'threads'})"
     try:
         keys = [f"patient-{r.patient_id}-{token}" for r in todo]
-        futures = client.map(safe_call, [func] * len(todo), todo, [token] * len(todo), key=keys, pure=False)
+        futures = client.map(safe_call, funcs, todo, [token] * len(todo), key=keys, pure=False)
         by_key = {f.key: r for f, r in zip(futures, todo)}
         for fut in as_completed(futures):
             try:

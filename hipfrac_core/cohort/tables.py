@@ -51,9 +51,11 @@ METHOD_LABELS = {
 ROI_LABELS = {"neck": "Femoral neck", "intertrochanter": "Intertrochanter",
               "subtrochanter": "Subtrochanter", "whole": "Overall"}
 
-#: Columns of the cohort results table (units in the names).
+#: Columns of the cohort results table (units in the names).  ``reason``: why a rejected scan has no numbers;
+#: ``qa_review_status`` / ``qa_review_item``: the segmentation review a ``--db`` run used (absent without one).
 COLUMNS = (
-    "patient_id", "hip", "whole_body", "status", "error", "error_kind", "case_hash", "sex", "age_years", "height_m", "mass_kg",
+    "patient_id", "hip", "whole_body", "status", "error", "error_kind", "reason", "case_hash", "qa_review_status",
+    "qa_review_item", "sex", "age_years", "height_m", "mass_kg",
     "bmi_kg_m2", "stt_m", "body_route", "neck_abmd_g_cm2", "neck_abmd_source", "t_score", "stiffness_N_per_m",
     "damping_N_s_per_m", "effective_mass_kg", "impact_velocity_m_s", "joint_force_N",
     "regression_force_N", "fracture",

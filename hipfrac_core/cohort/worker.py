@@ -43,8 +43,11 @@ def options_for_row(row: ManifestRow, options=None):
                                whole_body_spacing_mm=row.whole_body_spacing_mm or opts.whole_body_spacing_mm)
 
 
-def row_case_inputs(row: ManifestRow, options=None) -> dict:
+def row_case_inputs(row: ManifestRow, options=None, corrections=()) -> dict:
     """The case inputs of a row (:func:`~hipfrac_core.assessment.patient_case_inputs`), hashing files only.
+
+    ``corrections``: the manual corrections the row will be assessed with
+    (a corrected review's, :mod:`hipfrac_core.cohort.reviews`).
 
     Raises
     ------
@@ -63,7 +66,7 @@ def row_case_inputs(row: ManifestRow, options=None) -> dict:
         if path is not None and not os.path.isfile(path):
             raise ImageError(f"{role.replace('_', '-')} image {str(path)!r} (manifest column {role!r}) "
                              "does not exist or is not a file; expected a DXA image file")
-    return patient_case_inputs(patient_from_row(row), options_for_row(row, options), ())
+    return patient_case_inputs(patient_from_row(row), options_for_row(row, options), tuple(corrections))
 
 
 def cohort_row(assessment) -> dict:
@@ -129,8 +132,13 @@ def run_row_ensemble(assessment) -> dict:
     return res.to_dict()
 
 
-def assess_manifest_row(row: ManifestRow, options=None, *, include_paths: bool = False) -> dict:
+def assess_manifest_row(row: ManifestRow, options=None, *, include_paths: bool = False, corrections=()) -> dict:
     """Assess one manifest row; raises :class:`AssessmentFailed` when a step fails.
+
+    ``corrections``: :class:`~hipfrac_core.femur.geometry.Correction` objects
+    (a corrected segmentation review's, pixels of the hip image) passed to
+    :func:`~hipfrac_core.assessment.assess`; they are in the record's
+    ``corrections`` and its case hash.
 
     With ``options.ensemble_n`` the patient's fall ensemble is also run
     (:func:`run_row_ensemble`): its columns (:func:`ensemble_columns`) join
@@ -142,7 +150,7 @@ def assess_manifest_row(row: ManifestRow, options=None, *, include_paths: bool =
     """
     from hipfrac_core.assessment import assess
 
-    a = assess(patient_from_row(row), options=options_for_row(row, options))
+    a = assess(patient_from_row(row), options=options_for_row(row, options), corrections=tuple(corrections))
     if not a:
         raise AssessmentFailed(f"{a.failed_step}: {a.reason}")
     flat = cohort_row(a)
