@@ -3,7 +3,8 @@
 Loading an image for a new patient starts a new case (every other input
 back to its default); the "Same patient" box keeps the other scan and the
 patient's data instead.  The step lists what is loaded, the body route the
-fall model takes and the case's hash.
+fall model takes and the case's hash.  With a case store (``db``) it also
+lists the patient's earlier visits (:class:`hipapp.history.PatientHistory`).
 """
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ import html
 import panel as pn
 import param
 
+from ..history import PatientHistory
 from ..state import IMAGE_KINDS, MAX_UPLOAD_BYTES, AppState, HipfracError, internal_error, refusal_text
 from ._common import NumberField, fmt, table_html
 
@@ -25,11 +27,20 @@ class PatientView(pn.viewable.Viewer):
     """Upload hip / whole-body scans (size-checked) or load the demo; patient data with units."""
 
     state = param.ClassSelector(class_=AppState)
+    db = param.String(default=None, allow_None=True, doc="Case store (the app's), or None: no patient history.")
 
     def __init__(self, **params):
         super().__init__(**params)
         s = self.state
         w = pn.widgets
+        self.history = PatientHistory(db=self.db)
+        self.patient_key = w.TextInput.from_param(self.history.param.patient_key,
+                                                  name="Patient key in the case store (optional)", width=300,
+                                                  placeholder="from the scan's Patient ID",
+                                                  css_classes=["hipapp-patient-key"])
+        self.visits = pn.pane.HTML(sizing_mode="stretch_width", css_classes=["hipapp-visits"])
+        self.history.param.watch(lambda e: self._refresh_visits(), ["patient_key"])
+        self.param.watch(self._on_db, ["db"])
         self.demo_button = w.Button(name="Load demo patient", button_type="primary", css_classes=["hipapp-demo"])
         self.demo_button.on_click(self._load_demo)
         self.same_patient = w.Checkbox.from_param(s.param.same_patient, name=SAME_PATIENT_LABEL,
@@ -70,6 +81,10 @@ class PatientView(pn.viewable.Viewer):
         self.loading = pn.indicators.LoadingSpinner(value=False, size=24, visible=False)
         s.param.watch(lambda e: self._refresh(), ["revision", "problems"])
         self._refresh()
+
+    def _on_db(self, event):
+        self.history.db = event.new
+        self._refresh_visits()
 
     # -- actions --------------------------------------------------------------
     def _fail(self, text):
@@ -142,6 +157,30 @@ class PatientView(pn.viewable.Viewer):
         if body_msg:
             parts.append(f'<p class="hipapp-body-problem"><b>Body model:</b> {html.escape(body_msg)}</p>')
         self.info.object = "".join(parts)
+        self._refresh_visits()
+
+    def _refresh_visits(self):
+        """The patient's stored visits (only with a case store)."""
+        self.visits.visible = self.patient_key.visible = self.history.enabled
+        if not self.history.enabled:
+            self.visits.object = ""
+            return
+        try:
+            listing = self.history.visits_for(self.state)
+        except (HipfracError, OSError) as exc:
+            self.visits.object = f"<p><b>Earlier visits:</b> {html.escape(refusal_text(exc))}</p>"
+            return
+        except Exception as exc:  # a bug in hipfrac: logged, and said to be one
+            self.visits.object = (f"<p><b>Earlier visits:</b> "
+                                  f"{html.escape(internal_error(exc, during='listing earlier visits'))}</p>")
+            return
+        parts = [f"<p><b>Earlier visits</b> (case store): {html.escape(listing.note)}</p>"]
+        if listing.visits:
+            rows = [[html.escape(v["visit_date"] or "no date"), fmt(v["neck_abmd_g_cm2"], 3, "g/cm²"),
+                     fmt(v["neck_fri"], 3), "this case" if v["this_case"] else ""] for v in listing.visits]
+            parts.append(table_html(rows, header=["Visit date", "Neck aBMD", "Neck FRI", ""],
+                                    css_class="hipapp-table hipapp-visit-table"))
+        self.visits.object = "".join(parts)
 
     def __panel__(self):
         limit = f"Files up to {MAX_UPLOAD_BYTES / 2**20:.0f} MB: DICOM, PNG, TIFF, JPEG or NumPy .npy."
@@ -158,9 +197,10 @@ class PatientView(pn.viewable.Viewer):
             self.error,
             listing,
             self.info,
+            self.visits,
             sizing_mode="stretch_width",
         )
-        data = pn.Column(pn.pane.Markdown("### Patient"), *self.inputs, self.respacing, width=330)
+        data = pn.Column(pn.pane.Markdown("### Patient"), *self.inputs, self.patient_key, self.respacing, width=330)
         return pn.Row(files, data, sizing_mode="stretch_width")
 
 

@@ -1,4 +1,11 @@
-"""Step 6, Report: PDF/JSON/HTML download in the browser, or written to a folder."""
+"""Step 6, Report: PDF/JSON/HTML download in the browser, or written to a folder.
+
+With a case store (``db``), writing the report to a folder also adds the
+assessment to the patient's record, and the report then has the trend over
+the patient's visits when more than one is stored
+(:meth:`hipapp.history.PatientHistory.export`).  Without one nothing is
+stored.  Downloads never add to the record.
+"""
 from __future__ import annotations
 
 import html
@@ -9,6 +16,7 @@ from pathlib import Path
 import panel as pn
 import param
 
+from ..history import PatientHistory
 from ..state import AppState, HipfracError, internal_error, refusal_text
 from ._common import fmt, from_thread, message_pane, session_doc, table_html
 
@@ -22,10 +30,15 @@ class ReportView(pn.viewable.Viewer):
     """Exports; de-identified unless the user ticks 'include identifiers'."""
 
     state = param.ClassSelector(class_=AppState)
+    db = param.String(default=None, allow_None=True, doc="Case store (the app's), or None: nothing is stored.")
 
     def __init__(self, **params):
         super().__init__(**params)
         s = self.state
+        self.history = PatientHistory(db=self.db)
+        self.store_note = pn.pane.HTML("", css_classes=["hipapp-report-store"], sizing_mode="stretch_width",
+                                       styles={"font-size": "0.9em"})
+        self.param.watch(self._on_db, ["db"])
         if not s.output_folder:
             s.output_folder = str(Path(os.environ.get("HIPAPP_OUTPUT", Path.home() / "hipfrac-reports")))
         self.identifiers = pn.widgets.Checkbox.from_param(
@@ -53,6 +66,17 @@ class ReportView(pn.viewable.Viewer):
         self._doc = session_doc()
         s.add_ensemble_listener(self._on_ensemble)
         self._refresh()
+
+    def _on_db(self, event):
+        self.history.db = event.new
+        self._refresh_store_note()
+
+    def _refresh_store_note(self):
+        self.store_note.visible = self.history.enabled
+        self.store_note.object = (
+            "Writing the report to a folder also adds this assessment to the patient's record in the case store; "
+            "the report then shows the trend over the patient's visits when there is more than one. Downloads "
+            "are not added to the record." if self.history.enabled else "")
 
     def _on_ensemble(self, status):
         """From the ensemble's thread: the note in this session's document."""
@@ -86,6 +110,7 @@ class ReportView(pn.viewable.Viewer):
                 case = f"- ({refusal_text(exc)})"
         self.summary.object = self._summary()
         self._refresh_ensemble_note()
+        self._refresh_store_note()
         self.case.object = (f'<p><b>Case:</b> <span class="hipapp-case-hash">{html.escape(case)}</span> '
                             "(the report's case hash names exactly these inputs)</p>")
 
@@ -138,8 +163,12 @@ class ReportView(pn.viewable.Viewer):
         self.result.visible = True
 
     def _write(self, event=None):
+        trend = None
         try:
-            paths = self.state.export_report()
+            if self.history.enabled:
+                paths, trend = self.history.export(self.state)
+            else:
+                paths = self.state.export_report()
         except (HipfracError, OSError) as exc:  # the folder or an input refused, in one line
             self._say(f"could not write the report: {refusal_text(exc)}", "danger")
             return
@@ -147,13 +176,20 @@ class ReportView(pn.viewable.Viewer):
             self._say(internal_error(exc, during="writing the report"), "danger")
             return
         listing = "<br>".join(html.escape(str(p)) for p in paths.values())
-        self._say(f"Written:<br>{listing}", "success")
+        stored = ""
+        if trend is not None:
+            n = len(trend.visits)
+            stored = ("<br>Added to the patient's record in the case store: "
+                      + (f"{n} visits stored, the report shows the trend over them." if trend.shown
+                         else "the first visit stored, so the report has no trend yet."))
+        self._say(f"Written:<br>{listing}{stored}", "success")
 
     def __panel__(self):
         return pn.Column(
             pn.pane.Markdown("### Report\nPDF for the record, JSON to reload and re-run, HTML to read in a browser. "
                              "Reports are de-identified unless you tick the box."),
             self.status, self.summary, self.case, self.identifiers, self.include_ensemble,
-            self.ensemble_note, pn.Row(*self.downloads), pn.Row(self.folder, self.write), self.result,
+            self.ensemble_note, self.store_note, pn.Row(*self.downloads), pn.Row(self.folder, self.write),
+            self.result,
             sizing_mode="stretch_width",
         )

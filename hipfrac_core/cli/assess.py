@@ -148,19 +148,6 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
-def _dicom_patient_id(path) -> str | None:
-    """The DICOM Patient ID of an image file, read for the store's keyed hash only (never kept)."""
-    import pydicom
-    from pydicom.errors import InvalidDicomError
-
-    try:
-        ds = pydicom.dcmread(path, stop_before_pixels=True, specific_tags=["PatientID"])
-    except (InvalidDicomError, OSError, ValueError, TypeError, EOFError):
-        return None  # not a DICOM file: no Patient ID to derive a key from
-    pid = str(ds.get("PatientID", "") or "").strip()
-    return pid or None
-
-
 def record_visit(a, *, db, patient_key: str | None, hip_path):
     """Add an assessment to its patient's record in the case store.
 
@@ -176,22 +163,18 @@ def record_visit(a, *, db, patient_key: str | None, hip_path):
         The patient's visits with this one marked, for the report (its
         section appears with more than one visit).
     """
-    from hipfrac_core.cli.history import visit_rows
+    from hipfrac_core.cli.history import dicom_patient_id, record_assessment, visit_rows
     from hipfrac_core.report import Trend
     from hipfrac_core.store import Store
 
+    pid = None
+    if patient_key is None:
+        pid = dicom_patient_id(hip_path)
+        if pid is None:
+            raise InputError("--db needs --patient KEY: the hip image has no DICOM Patient ID to derive a "
+                             "pseudonymous key from")
     with Store(db) as store:
-        if patient_key is None:
-            pid = _dicom_patient_id(hip_path)
-            if pid is None:
-                raise InputError("--db needs --patient KEY: the hip image has no DICOM Patient ID to derive a "
-                                 "pseudonymous key from")
-            key = store.add_patient(patient_id=pid)
-        else:
-            key = store.add_patient(patient_key)
-        scan = store.add_scan(key, a.hip_image)
-        date = (a.hip_image.provenance.details or {}).get("acquisition_date")
-        aid = store.add_assessment(a, patient_key=key, scan_id=scan, visit_date=date)
+        key, aid = record_assessment(store, a, patient_key=patient_key, patient_id=pid)
         rows = visit_rows(store, key)
     trend = Trend.from_history(rows, current_case_hash=a.case_hash)
     return {"patient_key": key, "assessment_id": aid, "visits": len(trend.visits)}, trend

@@ -1,0 +1,176 @@
+"""Patient history in the GUI: the earlier visits of a patient, and adding an exported assessment to them.
+
+Only when the app has a case store (``hipapp --db DB``): without one
+nothing is looked up or written.  :class:`PatientHistory` is a param model
+(it never imports panel); the Patient step lists :meth:`PatientHistory.visits_for`,
+the Report step's "Write report to folder" calls :meth:`PatientHistory.export`.
+
+The patient is pseudonymous, as in ``hipfrac assess --db``: the key the
+user typed, else the store's keyed hash of the hip scan's DICOM Patient ID
+(:meth:`hipfrac_core.store.Store.patient_key`; the ID is never stored),
+else of the Patient ID typed on the Patient step.  A scan without a Patient
+ID (the phantoms, PNG or NumPy images) and nothing typed: no history, and
+the Patient step says so in words.
+
+Visit dates are shown because the clinician asked for the patient's
+history; neither the key nor the ID reaches a report.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import param
+
+from hipfrac_core.cli.history import dicom_patient_id, record_assessment, visit_rows
+from hipfrac_core.errors import HipfracError, InputError
+from hipfrac_core.report import Trend, prepare_output_folder, write_report
+from hipfrac_core.store import Store
+
+__all__ = ["PatientHistory", "HistoryListing", "NO_PATIENT_ID"]
+
+#: What the Patient step says when there is no key to look the patient up by.
+NO_PATIENT_ID = ("This hip scan has no DICOM Patient ID, so its earlier visits cannot be looked up. Type the "
+                 "patient's key in the case store (or the Patient ID) to see them.")
+
+
+@dataclass(frozen=True)
+class HistoryListing:
+    """What the Patient step shows of the patient's stored visits.
+
+    Attributes
+    ----------
+    known : bool
+        Whether there was a key to look the patient up by.
+    visits : tuple of dict
+        Oldest first: ``visit_date`` (YYYY-MM-DD or None), ``neck_abmd_g_cm2``
+        (g/cm^2), ``t_score`` (SD), ``neck_fri`` (-, subject-specific load
+        case), ``impact_force_N`` (N), ``this_case`` (the loaded case's own
+        stored assessment).
+    note : str
+        One sentence for the user.
+    """
+
+    known: bool
+    visits: tuple[dict[str, Any], ...]
+    note: str
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"known": self.known, "visits": [dict(v) for v in self.visits], "note": self.note}
+
+
+class PatientHistory(param.Parameterized):
+    """The case store's history of the loaded patient (``db``: a SQLite path or a postgresql:// URL)."""
+
+    db = param.String(default=None, allow_None=True, doc="Case store, or None: no history.")
+    patient_key = param.String(default="", doc="A pseudonymous key the user typed (wins over the Patient ID).")
+
+    @property
+    def enabled(self) -> bool:
+        """Whether there is a store at all."""
+        return bool(self.db)
+
+    def _patient(self, state) -> tuple[str | None, str | None]:
+        """``(patient_key, patient_id)`` to look the patient up by (one of them set), or ``(None, None)``."""
+        typed = (self.patient_key or "").strip()
+        if typed:
+            return typed, None
+        pid = _hip_patient_id(state) or (state.patient_id or "").strip() or None
+        return None, pid
+
+    def key_for(self, state, store: Store) -> str | None:
+        """The patient's key in ``store``, or None (nothing to derive it from)."""
+        key, pid = self._patient(state)
+        return key if key is not None else (None if pid is None else store.patient_key(pid))
+
+    def visits_for(self, state) -> HistoryListing:
+        """The stored visits of the loaded patient (oldest first); read-only."""
+        if not self.enabled:
+            return HistoryListing(False, (), "No case store is open, so no earlier visits are shown.")
+        if not state.has_patient and not (self.patient_key or "").strip():
+            return HistoryListing(False, (), "Load a hip scan to see the patient's earlier visits.")
+        with Store(self.db) as store:
+            key = self.key_for(state, store)
+            if key is None:
+                return HistoryListing(False, (), NO_PATIENT_ID)
+            rows = visit_rows(store, key)
+        current = _case_hash(state)
+        visits = tuple({"visit_date": r["visit_date"], "neck_abmd_g_cm2": r["neck_abmd_g_cm2"],
+                        "t_score": r["t_score"],
+                        "neck_fri": ((r["fri"] or {}).get("subject_specific") or {}).get("neck"),
+                        "impact_force_N": r["impact_force_N"], "this_case": r["case_hash"] == current}
+                       for r in rows)
+        if not visits:
+            note = "No earlier visits of this patient are stored."
+        else:
+            note = f"{len(visits)} visit{'s' if len(visits) != 1 else ''} of this patient stored."
+        return HistoryListing(True, visits, note)
+
+    def record(self, state, assessment) -> Trend:
+        """Add ``assessment`` (of the loaded case) to the patient's record; return the patient's trend.
+
+        Raises
+        ------
+        InputError
+            No store, an incomplete assessment, or no key to file it under.
+        """
+        if not self.enabled:
+            raise InputError("no case store is open: start hipapp with a case store to keep a patient history")
+        if not assessment:
+            raise InputError("the assessment is incomplete, so it is not added to the patient's record")
+        key, pid = self._patient(state)
+        if key is None and pid is None:
+            raise InputError(NO_PATIENT_ID)
+        with Store(self.db) as store:
+            key, _ = record_assessment(store, assessment, patient_key=key, patient_id=pid)
+            rows = visit_rows(store, key)
+        return Trend.from_history(rows, current_case_hash=assessment.case_hash)
+
+    def export(self, state, out_dir: str | None = None) -> tuple[dict[str, Path], Trend]:
+        """Write the report of the loaded case into ``out_dir`` (default: ``state.output_folder``), after
+        adding the assessment to the patient's record; the report has the trend with more than one visit.
+
+        The same steps as :meth:`hipapp.state.AppState.export_report`, with the record and the trend
+        between the assessment and the writing.
+        """
+        folder = out_dir if out_dir is not None else state.output_folder
+        if not folder:
+            raise InputError("choose an output folder first")
+        folder_p = Path(folder).expanduser()
+        if folder_p.exists() and not folder_p.is_dir():
+            raise InputError(f"{str(folder_p)!r} is a file, expected a folder")
+        prepare_output_folder(folder_p)  # a folder that cannot take the report: refused before anything is stored
+        if state.include_identifiers:
+            # AppState has no public call for this yet; export_report makes the same one
+            state._reread_with_identifiers()
+        a = state.assessment()
+        trend = self.record(state, a)
+        ensemble = state.ensemble_record(a) if state.include_ensemble and a else None
+        paths = write_report(a, folder_p, include_identifiers=state.include_identifiers, ensemble=ensemble,
+                             trend=trend)
+        return {k: Path(v) for k, v in dict(paths).items()}, trend
+
+
+def _hip_patient_id(state) -> str | None:
+    """The DICOM Patient ID of the loaded hip scan (read for the keyed hash only), or None."""
+    img = state.hip_image
+    if img is None:
+        return None
+    ident = img.provenance.identifiers or {}
+    if str(ident.get("patient_id") or "").strip():
+        return str(ident["patient_id"]).strip()
+    # the image is read without identifiers by default; the file it came from has the ID.  AppState
+    # keeps it in _origins (no public accessor yet)
+    origin = state._origins.get("hip")
+    if origin is None:
+        return None
+    return dicom_patient_id(origin.data if origin.data is not None else origin.path)
+
+
+def _case_hash(state) -> str | None:
+    """The loaded case's hash, or None when the core refuses its inputs (the other steps say why)."""
+    try:
+        return state.case_hash()
+    except HipfracError:
+        return None

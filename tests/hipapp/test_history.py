@@ -1,0 +1,121 @@
+"""The GUI's patient history (hipapp.history.PatientHistory): no browser.
+
+Visits are looked up under the store's keyed hash of the hip scan's DICOM
+Patient ID (as ``hipfrac assess --db`` files them), or a key the user
+types; a scan without a Patient ID has none; exporting with a store adds the
+assessment and the report then has the trend.
+"""
+import io as _io
+import json
+import sqlite3
+
+import pydicom
+import pytest
+
+from hipapp.history import NO_PATIENT_ID, PatientHistory
+from hipapp.state import AppState
+from hipfrac_core.cli import main as hipfrac
+from hipfrac_core.errors import InputError
+from hipfrac_core.phantoms import io
+
+PID = "GUI-PAT-9"
+
+
+def _scan(phantom, date: str) -> bytes:
+    """The phantom hip as a DICOM file of patient PID taken on ``date`` (YYYYMMDD)."""
+    ds = pydicom.dcmread(_io.BytesIO(io.dicom_bytes(phantom.image, patient_name="DOE^JANE", patient_id=PID)))
+    for tag in ("StudyDate", "SeriesDate", "ContentDate", "AcquisitionDate"):
+        setattr(ds, tag, date)
+    buf = _io.BytesIO()
+    ds.save_as(buf)
+    return buf.getvalue()
+
+
+def _patient(phantom, date: str, mass: float = 62.0) -> AppState:
+    s = AppState()
+    s.load_upload("hip", _scan(phantom, date), f"hip-{date}.dcm")
+    s.param.update(sex="female", height_m=1.6, mass_kg=mass)
+    return s
+
+
+def test_without_a_store_nothing_is_looked_up_or_written(phantom):
+    h = PatientHistory()
+    s = _patient(phantom, "20250110")
+    listing = h.visits_for(s)
+    assert not listing.known and listing.visits == () and "No case store" in listing.note
+    with pytest.raises(InputError, match="no case store"):
+        h.record(s, object())
+
+
+def test_a_scan_without_a_patient_id_has_no_history(phantom, tmp_path):
+    h = PatientHistory(db=str(tmp_path / "s.sqlite"))
+    s = AppState()
+    s.param.update(hip_image=phantom.image)  # a phantom image: no DICOM header at all
+    listing = h.visits_for(s)
+    assert not listing.known and listing.note == NO_PATIENT_ID
+    assert "None" not in listing.note and "patient_id" not in listing.note
+    h.patient_key = "P-17"  # a key the user typed
+    listing = h.visits_for(s)
+    assert listing.known and listing.visits == () and "No earlier visits" in listing.note
+
+
+def test_two_exports_make_a_history_and_the_second_report_has_the_trend(phantom, tmp_path):
+    db = str(tmp_path / "s.sqlite")
+    h = PatientHistory(db=db)
+    first = _patient(phantom, "20250110")
+    assert h.visits_for(first).visits == ()
+    paths, trend = h.export(first, str(tmp_path / "r1"))
+    assert len(trend.visits) == 1 and not trend.shown
+    assert "trend" not in json.loads(paths["json"].read_text())
+
+    second = _patient(phantom, "20261211", mass=70.0)  # a new case of the same patient, a later scan
+    listing = h.visits_for(second)
+    assert [v["visit_date"] for v in listing.visits] == ["2025-01-10"] and not listing.visits[0]["this_case"]
+    paths, trend = h.export(second, str(tmp_path / "r2"))
+    rep = json.loads(paths["json"].read_text())
+    assert [v["visit_date"] for v in rep["trend"]["visits"]] == ["2025-01-10", "2026-12-11"]
+    assert rep["trend"]["visits"][1]["current"]
+    assert "Trend over visits" in paths["html"].read_text()
+    listing = h.visits_for(second)
+    assert [v["this_case"] for v in listing.visits] == [False, True]
+    assert listing.visits[1]["neck_fri"] == rep["fe"]["subject_specific"]["fri"]["neck"]
+    # pseudonymous: neither the Patient ID nor the name reached the store or the report
+    con = sqlite3.connect(db)
+    tables = [t for (t,) in con.execute("select name from sqlite_master where type='table'")]
+    stored = repr([con.execute(f"select * from {t}").fetchall() for t in tables])
+    assert PID not in stored and "DOE^JANE" not in stored
+    assert PID not in paths["json"].read_text() and PID not in paths["html"].read_text()
+
+
+def test_the_gui_finds_the_visits_hipfrac_assess_filed(phantom, tmp_path, capsys):
+    db = str(tmp_path / "s.sqlite")
+    hip = tmp_path / "hip.dcm"
+    hip.write_bytes(_scan(phantom, "20240305"))
+    assert hipfrac(["assess", "--hip", str(hip), "--sex", "female", "--height", "1.6", "--weight", "62",
+                    "--out", str(tmp_path / "r"), "--db", db, "--json"]) == 0
+    key = json.loads(capsys.readouterr().out)["store"]["patient_key"]
+    s = _patient(phantom, "20261211")
+    listing = PatientHistory(db=db).visits_for(s)
+    assert [v["visit_date"] for v in listing.visits] == ["2024-03-05"]
+    # the key the CLI printed finds the same visits
+    assert PatientHistory(db=db, patient_key=key).visits_for(s).visits == listing.visits
+
+
+def test_the_patient_step_lists_two_earlier_visits(phantom, tmp_path):
+    from hipapp.views.patient import PatientView
+
+    db = str(tmp_path / "s.sqlite")
+    h = PatientHistory(db=db)
+    for date, mass in (("20240305", 60.0), ("20250110", 62.0)):
+        s = _patient(phantom, date, mass)
+        h.record(s, s.assessment())
+    s = AppState()
+    view = PatientView(state=s, db=db)
+    assert view.visits.visible and view.patient_key.visible
+    s.load_upload("hip", _scan(phantom, "20261211"), "today.dcm")
+    text = view.visits.object
+    assert "2024-03-05" in text and "2025-01-10" in text and "2 visits of this patient stored" in text
+    assert "g/cm²" in text and "None" not in text and PID not in text
+    # without a store the step shows no history at all
+    plain = PatientView(state=s)
+    assert not plain.visits.visible and not plain.patient_key.visible
