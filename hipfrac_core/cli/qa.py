@@ -16,21 +16,33 @@ Subcommands (every one takes ``--db PATH|postgresql://...``, default
     Dask LocalCluster of ``--workers N``, default 2; 0 = in-process) and
     queues it -- a scan hipfrac cannot use is named on stderr and skipped;
 ``review ITEM``
-    save a review (``--status``, ``--reviewer``, ``--version`` as opened,
-    optional ``--head-circle`` correction and ``--comment``); a version
-    another reviewer saved since is refused with who and when (exit 2);
+    record a decision: exactly one of ``--accept``, ``--reject REASON`` or a
+    correction (``--head-circle X,Y,R`` and/or ``--neck-region
+    X0,Y0,X1,Y1``, pixels; status "corrected", value ``{"head_circle": [x,
+    y, r], "neck_region": [[x0, y0], [x1, y1]]}``), by ``--reviewer NAME``;
+    ``--version V`` is the version the reviewer opened (default: the
+    item's version now) -- a version another reviewer saved since is
+    refused with who and when (exit 2).  An accept or a correction also
+    records what it measures (:mod:`hipfrac_core.qa.measure`) when the
+    scan's image is found under ``--image-root DIR`` (default: the current
+    folder); when it is not, the decision is still saved and one line on
+    stderr says why the measurements were skipped;
 ``status``
-    counts by review status, schema version, audit rows;
-``export OUT.json``
-    review items and the audit log as one JSON file (logged in the audit);
+    counts by review status and by raised QA flag, schema version, audit rows;
+``export --out DIR``
+    ``DIR/decisions.csv`` (one row per review item) and ``DIR/audit_log.csv``,
+    published together (a folder holding anything else is refused); the
+    export is itself an audit row;
 ``measure SEGMENTATION``
-    a reader's measurement of a quantity (for ``agreement``);
+    a reviewer's own measurement of a quantity (replaces the one their
+    decision recorded);
 ``agreement [--quantity Q]``
-    ICC(2,1) with 95 % CI over the segmentations every reader measured, and
-    Bland-Altman for each pair of readers; without ``--quantity``, for
-    every quantity in the store (``--json``: ``{"quantities": {Q: ...}}``;
-    a quantity with too few readers or segmentations is listed under
-    ``"skipped"`` with the reason).
+    over the review items two or more reviewers decided (accepted or
+    corrected, in force in the audit log), per quantity of
+    :data:`hipfrac_core.qa.measure.QUANTITIES`: ICC(2,1) with 95 % CI over
+    the items every reviewer measured and Bland-Altman bias and 95 % limits
+    of agreement for each pair of reviewers (``--json``: ``{"quantities":
+    {Q: ...}, "skipped": {Q: reason}, "reference_load": ...}``).
 
 The lead registers this module in :mod:`hipfrac_core.cli` (``SUBCOMMANDS``).
 """
@@ -40,7 +52,7 @@ import argparse
 
 from hipfrac_core.cli.common import emit_json, parse_head_circle, positive_number
 
-__all__ = ["register", "run_add", "run_queue", "run_review", "run_status", "run_export", "run_measure",
+__all__ = ["register", "run_add", "run_queue", "run_review", "run_status", "run_export", "run_measure", "decision_tables",
            "run_agreement"]
 
 
@@ -82,22 +94,32 @@ def register(sub) -> None:
     _db_option(q)
     q.set_defaults(func=run_queue)
 
-    r = qsub.add_parser("review", help="save a review of an item (refused if someone saved it since)")
+    r = qsub.add_parser("review", help="record a decision on an item (refused if someone saved it since)")
     r.add_argument("item", type=int, metavar="ITEM")
-    r.add_argument("--reviewer", required=True)
-    r.add_argument("--status", required=True, choices=("accepted", "corrected", "rejected", "open"))
-    r.add_argument("--version", type=int, required=True, help="the item's version when you opened it (queue)")
+    r.add_argument("--reviewer", required=True, metavar="NAME")
+    r.add_argument("--accept", action="store_true", help="the automatic segmentation is right")
+    r.add_argument("--reject", default=None, metavar="REASON", help="the segmentation cannot be used, and why")
     r.add_argument("--head-circle", default=None, metavar="X,Y,R", help="corrected head circle (pixels)")
+    r.add_argument("--neck-region", default=None, metavar="X0,Y0,X1,Y1",
+                   help="corrected neck region: the segment (pixels) the narrowest neck is searched along")
+    r.add_argument("--status", default=None, choices=("accepted", "corrected", "rejected", "open"),
+                   help="(for older scripts) the status to save, instead of --accept/--reject")
+    r.add_argument("--version", type=int, default=None,
+                   help="the item's version when you opened it (default: its version now)")
     r.add_argument("--comment", default=None)
+    r.add_argument("--image-root", default=".", metavar="DIR",
+                   help="folder the scan paths in the store are relative to (default: the current folder)")
+    r.add_argument("--neck-abmd", type=positive_number("g/cm^2"), default=None, metavar="G",
+                   help="reported femoral-neck aBMD, for the neck FRI of an uncalibrated image")
     _db_option(r)
     r.set_defaults(func=run_review)
 
-    s = qsub.add_parser("status", help="counts by review status, schema version, audit rows")
+    s = qsub.add_parser("status", help="counts by review status and by QA flag, schema version, audit rows")
     _db_option(s)
     s.set_defaults(func=run_status)
 
-    e = qsub.add_parser("export", help="review items and audit log as one JSON file")
-    e.add_argument("out", metavar="OUT.json")
+    e = qsub.add_parser("export", help="decisions.csv and audit_log.csv into a folder")
+    e.add_argument("--out", required=True, metavar="DIR", help="output folder (absent, empty or an earlier export)")
     e.add_argument("--who", default="hipfrac-cli", help="name recorded in the audit log for the export")
     _db_option(e)
     e.set_defaults(func=run_export)
@@ -110,8 +132,8 @@ def register(sub) -> None:
     _db_option(m)
     m.set_defaults(func=run_measure)
 
-    g = qsub.add_parser("agreement", help="ICC(2,1) and Bland-Altman between readers")
-    g.add_argument("--quantity", default=None, help="one quantity (default: every quantity in the store)")
+    g = qsub.add_parser("agreement", help="ICC(2,1) and Bland-Altman between reviewers of the same items")
+    g.add_argument("--quantity", default=None, help="one quantity (default: every quantity measured)")
     _db_option(g)
     g.set_defaults(func=run_agreement)
 
@@ -191,19 +213,98 @@ def run_queue(args: argparse.Namespace) -> int:
     return 0
 
 
+def _decision(args) -> tuple[str, dict | None, str | None]:
+    """(status, value, comment) of ``qa review``'s options; exactly one decision."""
+    from hipfrac_core.cli.segment import parse_neck_region
+    from hipfrac_core.errors import InputError
+
+    value = {}
+    if args.head_circle is not None:
+        value["head_circle"] = list(parse_head_circle(args.head_circle))
+    if args.neck_region is not None:
+        value["neck_region"] = [list(p) for p in parse_neck_region(args.neck_region)]
+    given = [name for name, on in (("--accept", args.accept), ("--reject", args.reject is not None),
+                                   ("--status", args.status is not None),
+                                   ("a correction", bool(value) and args.status is None)) if on]
+    if len(given) != 1:
+        raise InputError("qa review expects exactly one decision: --accept, --reject REASON, or a correction "
+                         "(--head-circle X,Y,R and/or --neck-region X0,Y0,X1,Y1); got "
+                         + (" and ".join(given) or "none"))
+    if args.accept:
+        return "accepted", None, args.comment
+    if args.reject is not None:
+        reason = args.reject.strip()
+        if not reason:
+            raise InputError("--reject expects the reason the segmentation cannot be used, got an empty text")
+        return "rejected", None, reason if not args.comment else f"{reason} -- {args.comment}"
+    if args.status is not None:
+        return args.status, value or None, args.comment
+    return "corrected", value, args.comment
+
+
+def _scan_image(store, item, root):
+    """The hip image of a review item's scan, found under ``root``; (image, None) or (None, why not)."""
+    from hipfrac_core.errors import HipfracError
+    from hipfrac_core.imaging import load_image
+    from hipfrac_core.io_utils import safe_join
+
+    scan = store.scan(item.scan_id)
+    if not scan["relative_path"]:
+        return None, (f"scan {scan['id']} has no stored path (it was added without an image root), so its image "
+                      "cannot be found")
+    try:
+        path = safe_join(root, scan["relative_path"])
+    except HipfracError as e:
+        return None, str(e)
+    if not path.is_file():
+        return None, f"the scan's image {scan['relative_path']!r} is not under --image-root {str(root)!r}"
+    try:
+        img = load_image(path, spacing_mm=scan["spacing_mm"], scan_type="hip", side=scan["side"],
+                         include_identifiers=False)
+    except HipfracError as e:
+        return None, f"the scan's image {scan['relative_path']!r} cannot be read: {e}"
+    if img.provenance.sha256 and img.provenance.sha256 != scan["image_sha256"]:
+        return None, (f"{scan['relative_path']!r} under {str(root)!r} is not the scan the item was segmented "
+                      "from (its SHA-256 differs)")
+    return img, None
+
+
+def _record_measurements(store, item, reviewer, status, value, root, neck_abmd):
+    """Measure a decision and record it (store.add_measurement); (measurements, None) or (None, why not)."""
+    from hipfrac_core.errors import HipfracError
+    from hipfrac_core.qa.measure import review_measurements
+
+    if status not in ("accepted", "corrected"):
+        return None, f"a decision of {status!r} measures nothing"
+    img, why = _scan_image(store, item, root)
+    if img is None:
+        return None, why
+    try:
+        got = review_measurements(img, value, neck_abmd_g_cm2=neck_abmd)
+    except HipfracError as e:
+        return None, str(e)
+    for quantity, v in got.items():
+        store.add_measurement(item.segmentation_id, reviewer=reviewer, quantity=quantity, value=v)
+    return got, None
+
+
 def run_review(args: argparse.Namespace) -> int:
+    import sys
+
     from hipfrac_core.store import ReviewItem
 
-    value = None
-    if args.head_circle:
-        value = {"head_circle": list(parse_head_circle(args.head_circle))}
+    status, value, comment = _decision(args)
     with _store(args) as store:
         now = store.open_review(args.item)
-        opened = ReviewItem(**{**now.to_dict(), "version": args.version})  # as the reviewer opened it
-        saved = store.save_review(opened, reviewer=args.reviewer, status=args.status, value=value,
-                                  comment=args.comment)
+        version = now.version if args.version is None else args.version
+        opened = ReviewItem(**{**now.to_dict(), "version": version})  # as the reviewer opened it
+        saved = store.save_review(opened, reviewer=args.reviewer, status=status, value=value, comment=comment)
+        got, why = _record_measurements(store, saved, args.reviewer, status, value, args.image_root,
+                                        args.neck_abmd)
+    if why is not None and status in ("accepted", "corrected"):
+        print(f"hipfrac qa review: measurements skipped: {why}", file=sys.stderr)
     if args.json:
-        emit_json({"ok": True, "item": saved.to_dict()})
+        emit_json({"ok": True, "item": saved.to_dict(), "measurements": got, "measurements_skipped": why})
     else:
         print(f"review item {saved.id} saved as {saved.status} by {saved.reviewer} (version {saved.version})")
     return 0
@@ -213,34 +314,80 @@ def run_status(args: argparse.Namespace) -> int:
     from collections import Counter
 
     with _store(args) as store:
-        counts = Counter(i.status for i in store.queue(status=None))
+        items = store.queue(status=None)
+        counts = Counter(i.status for i in items)
+        by_flag, by_flag_status = Counter(), {}
+        for i in items:
+            for code in _raised(i):
+                by_flag[code] += 1
+                by_flag_status.setdefault(code, Counter())[i.status] += 1
         out = {"ok": True, "schema_version": store.schema_version, "review_items": dict(counts),
-               "audit_rows": len(store.audit_log())}
+               "by_status": dict(counts), "by_flag": dict(sorted(by_flag.items())),
+               "by_flag_status": {k: dict(v) for k, v in sorted(by_flag_status.items())},
+               "unflagged": sum(1 for i in items if not _raised(i)), "audit_rows": len(store.audit_log())}
     if args.json:
         emit_json(out)
     else:
         print(f"schema version {out['schema_version']}; review items: "
               + (", ".join(f"{k} {v}" for k, v in sorted(counts.items())) or "none")
-              + f"; audit rows {out['audit_rows']}")
+              + "; flags: " + (", ".join(f"{k} {v}" for k, v in out["by_flag"].items()) or "none")
+              + f" ({out['unflagged']} unflagged); audit rows {out['audit_rows']}")
     return 0
 
 
-def run_export(args: argparse.Namespace) -> int:
+#: The files of ``hipfrac qa export`` (a folder holding only these may be replaced).
+EXPORT_FILES = ("decisions.csv", "audit_log.csv")
+DECISION_COLUMNS = ("id", "patient_key", "scan_sha256", "status", "reviewer", "updated_utc", "value", "comment",
+                    "priority", "flags", "version", "segmentation_id")
+AUDIT_COLUMNS = ("id", "who", "at_utc", "what", "review_item_id", "automatic_value", "new_value",
+                 "software_version", "case_hash")
+
+
+def _csv(columns, rows) -> bytes:
+    import csv
+    import io
     import json
 
-    from hipfrac_core.io_utils import atomic_write_text, to_jsonable
+    from hipfrac_core.io_utils import to_jsonable
+
+    def cell(v):  # structured values as JSON text: one cell, read back with json.loads
+        return "" if v is None else json.dumps(to_jsonable(v), sort_keys=True) if isinstance(v, (dict, list)) else v
+
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(columns)
+    for r in rows:
+        w.writerow([cell(r.get(c)) for c in columns])
+    return buf.getvalue().encode("utf-8")
+
+
+def run_export(args: argparse.Namespace) -> int:
+    from hipfrac_core.report.publish import publish_folder
 
     with _store(args) as store:
-        doc = {"schema_version": store.schema_version,
-               "review_items": [i.to_dict() for i in store.queue(status=None)],
-               "audit_log": [a.to_dict() for a in store.audit_log()]}
-        atomic_write_text(args.out, json.dumps(to_jsonable(doc), indent=1, sort_keys=True) + "\n")
-        store.record_audit(who=args.who, what="export", new={"items": len(doc["review_items"]),
-                                                             "audit_rows": len(doc["audit_log"])})
+        items = store.queue(status=None)
+        sha = {}
+        rows = []
+        for i in items:
+            if i.scan_id not in sha:
+                sha[i.scan_id] = store.scan(i.scan_id)["image_sha256"]
+            rows.append({"id": i.id, "patient_key": i.patient_key, "scan_sha256": sha[i.scan_id], "status": i.status,
+                         "reviewer": i.reviewer, "updated_utc": i.updated_utc, "value": i.value,
+                         "comment": i.comment, "priority": i.priority, "flags": ";".join(_raised(i)),
+                         "version": i.version, "segmentation_id": i.segmentation_id})
+        audit = [a.to_dict() for a in store.audit_log()]
+        files = {"decisions.csv": _csv(DECISION_COLUMNS, rows), "audit_log.csv": _csv(AUDIT_COLUMNS, audit)}
+        written = publish_folder(args.out, files, recognise=lambda p: p.name in EXPORT_FILES,
+                                 owned_names=EXPORT_FILES,
+                                 expected="only an earlier hipfrac QA export (decisions.csv, audit_log.csv)")
+        store.record_audit(who=args.who, what="export", new={"items": len(rows), "audit_rows": len(audit),
+                                                             "files": list(EXPORT_FILES)})
     if args.json:
-        emit_json({"ok": True, "out": str(args.out), "items": len(doc["review_items"])})
+        emit_json({"ok": True, "out": {k: str(v) for k, v in written.items()}, "items": len(rows),
+                   "audit_rows": len(audit)})
     else:
-        print(f"wrote {args.out}: {len(doc['review_items'])} review items, {len(doc['audit_log'])} audit rows")
+        print(f"wrote {written['decisions.csv']} ({len(rows)} review items) and {written['audit_log.csv']} "
+              f"({len(audit)} audit rows)")
     return 0
 
 
@@ -252,63 +399,76 @@ def run_measure(args: argparse.Namespace) -> int:
     return 0
 
 
-def _agreement(quantity: str, table) -> dict:
-    """ICC(2,1) and pairwise Bland-Altman of one quantity (InputError when too few data)."""
-    from itertools import combinations
+def decision_tables(store, quantities) -> tuple[dict, dict]:
+    """quantity -> {review item: {reviewer: value}} over the items two or more reviewers decided.
 
-    import numpy as np
-
-    from hipfrac_core.errors import InputError
-    from hipfrac_core.qa.agreement import bland_altman, icc_2_1
-
-    readers = sorted({r for v in table.values() for r in v})
-    complete = {s: v for s, v in table.items() if all(r in v for r in readers)}
-    if len(readers) < 2 or len(complete) < 3:
-        raise InputError(f"agreement on {quantity!r} needs >= 2 readers who each measured the same >= 3 "
-                         f"segmentations; the store has {len(readers)} reader(s) and {len(complete)} such "
-                         "segmentation(s)")
-    x = np.array([[complete[s][r] for r in readers] for s in sorted(complete)])
-    pairs = {f"{a} - {b}": bland_altman(x[:, i], x[:, j]).to_dict()
-             for (i, a), (j, b) in combinations(enumerate(readers), 2)}
-    return {"quantity": quantity, "readers": readers, "n": len(complete), "segmentations": sorted(complete),
-            "icc_2_1": icc_2_1(x).to_dict(), "bland_altman": pairs}
+    A reviewer's decision is the newest one of theirs in force on the item
+    (:meth:`Store.decisions`: undone decisions are gone); accepted and
+    corrected decisions count, with the value recorded for that reviewer
+    on the item's segmentation.  Also returns a summary: items with decisions by
+    two or more reviewers, and how many of those the reviewers disagreed on
+    (one rejected what another accepted or corrected).
+    """
+    measured = {q: store.measurements(q) for q in quantities}
+    tables = {q: {} for q in quantities}
+    multi = split = 0
+    for item in store.queue(status=None):
+        latest = {}
+        for status, _value, reviewer in store.decisions(item.id):
+            latest[reviewer] = status
+        latest = {r: st for r, st in latest.items() if st != "open"}
+        if len(latest) < 2:
+            continue
+        multi += 1
+        split += len({st == "rejected" for st in latest.values()}) > 1
+        usable = [r for r, st in latest.items() if st in ("accepted", "corrected")]
+        for q in quantities:
+            row = {r: measured[q][item.segmentation_id][r] for r in usable
+                   if r in measured[q].get(item.segmentation_id, {})}
+            if len(row) >= 2:
+                tables[q][item.id] = row
+    return tables, {"items_decided_by_two_or_more": multi, "items_rejected_by_some_only": split}
 
 
 def _print_agreement(a: dict) -> None:
     icc = a["icc_2_1"]
-    print(f"{a['quantity']}: {a['n']} segmentations, readers {', '.join(a['readers'])}")
-    print(f"ICC(2,1) = {icc['icc']:.3f} (95 % CI {icc['lower']:.3f} to {icc['upper']:.3f})")
+    print(f"{a['quantity']}: {a['n']} items, reviewers {', '.join(a['reviewers'])}")
+    print(f"  ICC(2,1) = {icc['icc']:.3f} (95 % CI {icc['lower']:.3f} to {icc['upper']:.3f})")
     for name, ba in a["bland_altman"].items():
-        print(f"{name}: bias {ba['bias']:+.3g}, limits of agreement {ba['lower_loa']:.3g} to {ba['upper_loa']:.3g}")
+        print(f"  {name}: bias {ba['bias']:+.3g}, 95 % limits of agreement {ba['lower_loa']:.3g} to "
+              f"{ba['upper_loa']:.3g} (n {ba['n']})")
 
 
 def run_agreement(args: argparse.Namespace) -> int:
     from hipfrac_core.errors import InputError
+    from hipfrac_core.qa.agreement import quantity_agreement
+    from hipfrac_core.qa.measure import QUANTITIES, reference_load_dict
 
     with _store(args) as store:
-        names = [args.quantity] if args.quantity is not None else store.quantities()
-        tables = {q: store.measurements(q) for q in names}
-    if args.quantity is not None:
-        a = _agreement(args.quantity, tables[args.quantity])
-        if args.json:
-            emit_json({"ok": True, **a})
-        else:
-            _print_agreement(a)
-        return 0
+        stored = store.quantities()
+        names = ([args.quantity] if args.quantity is not None
+                 else [q for q in QUANTITIES if q in stored] + [q for q in stored if q not in QUANTITIES])
+        tables, summary = decision_tables(store, names)
     if not names:
-        raise InputError("the store has no reader measurements; record them with `hipfrac qa measure`")
+        raise InputError("the store has no measurements of reviewed items; record decisions with "
+                         "`hipfrac qa review ... --image-root DIR` (or readers' values with `hipfrac qa measure`)")
     done, skipped = {}, {}
     for q in names:
         try:
-            done[q] = _agreement(q, tables[q])
+            done[q] = quantity_agreement(q, tables[q]).to_dict()
         except InputError as e:
+            if args.quantity is not None:
+                raise
             skipped[q] = str(e)
     if not done:
-        raise InputError("no quantity has >= 2 readers who each measured the same >= 3 segmentations: "
+        raise InputError("no quantity has >= 2 reviewers who each measured the same >= 3 items: "
                          + "; ".join(skipped.values()))
     if args.json:
-        emit_json({"ok": True, "quantities": done, "skipped": skipped})
+        emit_json({"ok": True, "quantities": done, "skipped": skipped, **summary,
+                   "reference_load": reference_load_dict()})
     else:
+        print(f"{summary['items_decided_by_two_or_more']} items decided by two or more reviewers "
+              f"({summary['items_rejected_by_some_only']} rejected by some of them only)")
         for a in done.values():
             _print_agreement(a)
         for q, why in skipped.items():

@@ -10,6 +10,12 @@
   rater (McGraw & Wong 1996's ICC(A,1)), from the two-way ANOVA mean
   squares, with the 95 % confidence interval of McGraw & Wong (Psychol
   Methods 1996;1:30-46, Table 7, case 2A; Satterthwaite degrees of freedom).
+* :func:`quantity_agreement` -- both for one quantity of a table
+  ``target -> {reviewer: value}`` (``hipfrac qa agreement``: the targets are
+  the review items two or more reviewers decided, the values what their
+  decisions measure, :mod:`hipfrac_core.qa.measure`): ICC(2,1) over the
+  targets every reviewer measured, Bland-Altman for each pair of reviewers
+  over the targets both measured.
 
 Shrout & Fleiss's worked example (6 targets, 4 judges; their Table 2):
 
@@ -22,13 +28,19 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
+from itertools import combinations
+from typing import Mapping
 
 import numpy as np
 from scipy import stats
 
 from hipfrac_core.errors import InputError
 
-__all__ = ["BlandAltman", "ICC", "bland_altman", "icc_2_1"]
+__all__ = ["BlandAltman", "ICC", "QuantityAgreement", "bland_altman", "icc_2_1", "quantity_agreement",
+           "MIN_TARGETS"]
+
+#: Fewest targets (rated by every reviewer, or by both of a pair) an agreement is computed on.
+MIN_TARGETS = 3
 
 
 @dataclass(frozen=True)
@@ -141,3 +153,56 @@ def icc_2_1(ratings, *, confidence: float = 0.95) -> ICC:
     upper = n * (f_hi * bms - ems) / (c + n * f_hi * bms)
     return ICC(icc=float(icc), lower=float(lower), upper=float(upper), f=float(f), df1=df1, df2=df2, p=p,
                n_targets=n, n_raters=k, ms_rows=float(bms), ms_columns=float(jms), ms_error=float(ems))
+
+
+@dataclass(frozen=True)
+class QuantityAgreement:
+    """Agreement of reviewers on one quantity.
+
+    ``n`` and ``targets``: the targets every reviewer measured (the ICC's
+    table, rows in ``targets`` order, columns in ``reviewers`` order);
+    ``bland_altman``: ``"a - b"`` -> :class:`BlandAltman` of each pair of
+    reviewers over the targets both measured (its own ``n``).
+    """
+
+    quantity: str
+    reviewers: tuple[str, ...]
+    n: int
+    targets: tuple
+    icc_2_1: ICC
+    bland_altman: Mapping[str, BlandAltman]
+
+    def to_dict(self) -> dict:
+        return {"quantity": self.quantity, "reviewers": list(self.reviewers), "n": self.n,
+                "targets": list(self.targets), "icc_2_1": self.icc_2_1.to_dict(),
+                "bland_altman": {k: v.to_dict() for k, v in self.bland_altman.items()}}
+
+
+def quantity_agreement(quantity: str, table: Mapping[object, Mapping[str, float]]) -> QuantityAgreement:
+    """ICC(2,1) and pairwise Bland-Altman of one quantity from ``target -> {reviewer: value}``.
+
+    Reviewers are sorted by name; a pair's differences are ``first - second``.
+
+    >>> t = {1: {"a": 30.0, "b": 30.6}, 2: {"a": 34.0, "b": 34.2}, 3: {"a": 28.0, "b": 28.9}}
+    >>> r = quantity_agreement("neck_width_mm", t)
+    >>> r.reviewers, r.n, round(r.bland_altman["a - b"].bias, 3)
+    (('a', 'b'), 3, -0.567)
+
+    Raises
+    ------
+    InputError
+        Fewer than 2 reviewers, or fewer than :data:`MIN_TARGETS` targets
+        that every reviewer measured (the message gives the counts).
+    """
+    reviewers = tuple(sorted({r for v in table.values() for r in v}))
+    complete = sorted(t for t, v in table.items() if all(r in v for r in reviewers))
+    if len(reviewers) < 2 or len(complete) < MIN_TARGETS:
+        raise InputError(f"agreement on {quantity!r} needs >= 2 reviewers who each measured the same "
+                         f">= {MIN_TARGETS} items; got {len(reviewers)} reviewer(s) and {len(complete)} such item(s)")
+    x = np.array([[table[t][r] for r in reviewers] for t in complete], float)
+    pairs = {}
+    for a, b in combinations(reviewers, 2):
+        both = sorted(t for t, v in table.items() if a in v and b in v)
+        pairs[f"{a} - {b}"] = bland_altman([table[t][a] for t in both], [table[t][b] for t in both])
+    return QuantityAgreement(quantity=quantity, reviewers=reviewers, n=len(complete), targets=tuple(complete),
+                             icc_2_1=icc_2_1(x), bland_altman=pairs)

@@ -15,7 +15,7 @@ from hipfrac_core.store import ConflictError, Store
 PID = "QA-CLI-PID-5521"
 
 
-def _run(argv, capsys):
+def _run(argv, capsys, *, with_stderr=False):
     p = argparse.ArgumentParser()
     sub = p.add_subparsers()
     qa.register(sub)
@@ -23,8 +23,9 @@ def _run(argv, capsys):
     args = p.parse_args(argv)
     capsys.readouterr()
     code = args.func(args)
-    out = capsys.readouterr().out
-    return code, (json.loads(out) if "--json" in argv else out)
+    got = capsys.readouterr()
+    out = json.loads(got.out) if "--json" in argv else got.out
+    return (code, out, got.err) if with_stderr else (code, out)
 
 
 @pytest.fixture(scope="module")
@@ -38,44 +39,86 @@ def scans(tmp_path_factory):
 
 
 def test_qa_workflow(scans, tmp_path, capsys):
+    import csv
+
     root, paths = scans
     db = str(tmp_path / "qa.sqlite")
     added = [_run(["qa", "add", str(p), "--db", db, "--image-root", str(root), "--json"], capsys)[1] for p in paths]
     assert all(a["ok"] and a["patient_key"].startswith("hmac-") for a in added)
     code, q = _run(["qa", "queue", "--db", db, "--json"], capsys)
     assert code == 0 and len(q["items"]) == 3
+    assert all({"id", "patient", "flags", "priority", "status"} <= set(i) for i in q["items"])
+    assert {i["patient"] for i in q["items"]} == {a["patient_key"] for a in added}
     assert [i["priority"] for i in q["items"]] == sorted((i["priority"] for i in q["items"]), reverse=True)
-    first = q["items"][0]
-    code, r = _run(["qa", "review", str(first["id"]), "--db", db, "--reviewer", "dr.a", "--status", "corrected",
-                    "--version", str(first["version"]), "--head-circle", "100,90,44", "--json"], capsys)
-    assert r["item"]["version"] == first["version"] + 1 and r["item"]["value"] == {"head_circle": [100.0, 90.0, 44.0]}
-    # a second reviewer who opened the same version is refused, with who and when
+    first, second, third = q["items"]
+    code, r = _run(["qa", "review", str(first["id"]), "--db", db, "--reviewer", "dr.a", "--head-circle", "100,90,44",
+                    "--image-root", str(root), "--json"], capsys)
+    assert r["item"]["version"] == first["version"] + 1 and r["item"]["status"] == "corrected"
+    assert r["item"]["value"] == {"head_circle": [100.0, 90.0, 44.0]}
+    assert r["measurements"]["head_radius_mm"] == pytest.approx(22.0)  # 44 px at 0.5 mm
+    # a second reviewer who opened the version dr.a replaced is refused, with who and when
     with pytest.raises(ConflictError, match="dr.a"):
-        _run(["qa", "review", str(first["id"]), "--db", db, "--reviewer", "dr.b", "--status", "accepted",
+        _run(["qa", "review", str(first["id"]), "--db", db, "--reviewer", "dr.b", "--accept",
               "--version", str(first["version"])], capsys)
+    # without an image root the decision is saved and the skipped measurements are said on one line
+    code, r = _run(["qa", "review", str(second["id"]), "--db", db, "--reviewer", "dr.b",
+                    "--reject", "motion blur", "--json"], capsys)
+    assert r["item"]["status"] == "rejected" and r["item"]["comment"] == "motion blur" and r["measurements"] is None
+    code, r, err = _run(["qa", "review", str(third["id"]), "--db", db, "--reviewer", "dr.b", "--neck-region",
+                         "80,120,130,150", "--image-root", str(tmp_path), "--json"], capsys, with_stderr=True)
+    assert len(err.splitlines()) == 1 and "measurements skipped" in err and str(tmp_path) in err
+    assert r["item"]["value"] == {"neck_region": [[80.0, 120.0], [130.0, 150.0]]} and r["measurements"] is None
+    assert "not under --image-root" in r["measurements_skipped"]
     code, st = _run(["qa", "status", "--db", db, "--json"], capsys)
-    assert st["review_items"] == {"open": 2, "corrected": 1} and st["audit_rows"] == 1
-    out = tmp_path / "export.json"
-    _run(["qa", "export", str(out), "--db", db], capsys)
-    doc = json.loads(out.read_text())
-    assert len(doc["review_items"]) == 3 and doc["audit_log"][0]["who"] == "dr.a"
-    assert _run(["qa", "status", "--db", db, "--json"], capsys)[1]["audit_rows"] == 2  # the export is logged
-    # readers measure the neck width of the three segmentations
-    for item, bias in zip(q["items"], (0.0, 0.4, -0.3)):
-        for reader, off in (("dr.a", 0.0), ("dr.b", 0.5)):
-            _run(["qa", "measure", str(item["segmentation_id"]), "--db", db, "--reviewer", reader,
-                  "--quantity", "neck_width_mm", "--value", str(31.0 + 2 * item["id"] + bias + off)], capsys)
-    code, ag = _run(["qa", "agreement", "--db", db, "--quantity", "neck_width_mm", "--json"], capsys)
-    assert ag["readers"] == ["dr.a", "dr.b"] and ag["n"] == 3
-    assert ag["bland_altman"]["dr.a - dr.b"]["bias"] == pytest.approx(-0.5)
-    assert 0 < ag["icc_2_1"]["icc"] < 1
-    with pytest.raises(InputError, match="needs >= 2 readers"):
-        _run(["qa", "agreement", "--db", db, "--quantity", "head_radius_mm"], capsys)
+    assert st["by_status"] == {"corrected": 2, "rejected": 1}
+    flags = [i["flags"] for i in q["items"]]
+    for code_ in {c for f in flags for c in f}:
+        assert st["by_flag"][code_] == sum(code_ in f for f in flags)
+    assert st["unflagged"] == sum(not f for f in flags) and st["audit_rows"] == 3
+    out = tmp_path / "export"
+    _run(["qa", "export", "--out", str(out), "--db", db], capsys)
+    assert sorted(p.name for p in out.iterdir()) == ["audit_log.csv", "decisions.csv"]
+    with open(out / "decisions.csv", newline="") as f:
+        rows = {int(r["id"]): r for r in csv.DictReader(f)}
+    assert rows[first["id"]]["reviewer"] == "dr.a" and json.loads(rows[first["id"]]["value"]) == {
+        "head_circle": [100.0, 90.0, 44.0]}
+    assert rows[second["id"]]["status"] == "rejected" and rows[second["id"]]["comment"] == "motion blur"
+    assert all(len(r["scan_sha256"]) == 64 and r["patient_key"].startswith("hmac-") for r in rows.values())
+    with open(out / "audit_log.csv", newline="") as f:
+        audit = list(csv.DictReader(f))
+    assert [a["who"] for a in audit] == ["dr.a", "dr.b", "dr.b"]
+    assert _run(["qa", "status", "--db", db, "--json"], capsys)[1]["audit_rows"] == 4  # the export is logged
+    _run(["qa", "export", "--out", str(out), "--db", db], capsys)  # an earlier export may be replaced ...
+    with open(out / "audit_log.csv", newline="") as f:
+        assert [a["what"] for a in csv.DictReader(f)][-1] == "export"
+    (tmp_path / "other").mkdir()
+    (tmp_path / "other" / "notes.txt").write_text("mine")
+    with pytest.raises(HipfracError, match="notes.txt"):  # ... a folder of other files may not
+        _run(["qa", "export", "--out", str(tmp_path / "other"), "--db", db], capsys)
     # no Patient ID anywhere in the store; scan paths relative to the root
     with Store(db) as s:
         with s.engine.connect() as c:
             text = "\n".join(repr(tuple(row)) for t in s.tables.values() for row in c.execute(t.select()))
     assert PID not in text and str(root) not in text and "hip0.dcm" in text
+
+
+@pytest.mark.parametrize("argv, match", [
+    ([], "exactly one decision"),
+    (["--accept", "--reject", "blurred"], "--accept and --reject"),
+    (["--accept", "--head-circle", "1,2,3"], "--accept and a correction"),
+    (["--reject", " "], "reason"),
+    (["--head-circle", "1,2"], "X,Y,R"),
+    (["--neck-region", "1,2,3"], "X0,Y0,X1,Y1"),
+])
+def test_review_needs_exactly_one_well_formed_decision(argv, match, tmp_path, capsys):
+    db = str(tmp_path / "r.sqlite")
+    with Store(db) as s:
+        scan = s.add_scan(s.add_patient("study-1"), "0" * 64, kind="hip")
+        item = s.add_segmentation(scan, {"ok": True}, {"priority": 0.1})
+    with pytest.raises(InputError, match=match):
+        _run(["qa", "review", str(item.id), "--db", db, "--reviewer", "dr.a", *argv], capsys)
+    with Store(db) as s:
+        assert s.open_review(item.id).version == 1 and not s.audit_log()  # nothing saved
 
 
 def test_add_without_a_patient_id_needs_a_key(tmp_path, capsys):
@@ -161,43 +204,104 @@ def test_queue_a_manifest_on_two_dask_workers(manifest, tmp_path, capsys):
         assert prio[by_pid[pid]][1] == rprio[ref_by_pid[pid]][1]
 
 
-def test_agreement_of_two_simulated_reviewers_matches_a_direct_computation(tmp_path, capsys):
-    import numpy as np
-
-    db = str(tmp_path / "ag.sqlite")
-    rng = np.random.default_rng(5)
-    truth = rng.normal(32.0, 3.0, 12)
-    a = truth + rng.normal(0.0, 0.6, 12)
-    b = truth + 0.8 + rng.normal(0.0, 0.6, 12)  # reader b measures 0.8 mm wider
-    with Store(db) as s:
-        key = s.add_patient("study-1")
-        segs = []
-        for k in range(12):
-            scan = s.add_scan(key, f"{k:064x}", kind="hip")
-            segs.append(s.add_segmentation(scan, {"ok": True}, {"priority": 0.1}).segmentation_id)
-        for sid, va, vb in zip(segs, a, b):
-            s.add_measurement(sid, reviewer="reader-a", quantity="neck_width_mm", value=float(va))
-            s.add_measurement(sid, reviewer="reader-b", quantity="neck_width_mm", value=float(vb))
-        s.add_measurement(segs[0], reviewer="reader-a", quantity="head_radius_mm", value=22.0)  # one reader only
-    code, ag = _run(["qa", "agreement", "--db", db, "--json"], capsys)
-    assert code == 0 and list(ag["quantities"]) == ["neck_width_mm"] and "head_radius_mm" in ag["skipped"]
-    got = ag["quantities"]["neck_width_mm"]
-    assert got["readers"] == ["reader-a", "reader-b"] and got["n"] == 12
-    # ICC(2,1) (absolute agreement, single rater) from the two-way ANOVA, written out here
-    x = np.column_stack([a, b])
+def _icc_2_1(x):
+    """ICC(2,1) (absolute agreement, single rater) from the two-way ANOVA, written out here."""
     n, k = x.shape
     grand = x.mean()
     msr = k * ((x.mean(axis=1) - grand) ** 2).sum() / (n - 1)
     msc = n * ((x.mean(axis=0) - grand) ** 2).sum() / (k - 1)
     mse = ((x - x.mean(axis=1, keepdims=True) - x.mean(axis=0, keepdims=True) + grand) ** 2).sum() / ((n - 1) * (k - 1))
-    icc = (msr - mse) / (msr + (k - 1) * mse + k * (msc - mse) / n)
-    assert got["icc_2_1"]["icc"] == pytest.approx(icc, rel=1e-9)
-    assert got["icc_2_1"]["lower"] < icc < got["icc_2_1"]["upper"]
-    d = a - b
-    ba = got["bland_altman"]["reader-a - reader-b"]
-    assert ba["bias"] == pytest.approx(d.mean(), rel=1e-9)
-    assert ba["lower_loa"] == pytest.approx(d.mean() - 1.96 * d.std(ddof=1), rel=1e-9)
-    assert ba["upper_loa"] == pytest.approx(d.mean() + 1.96 * d.std(ddof=1), rel=1e-9)
+    return (msr - mse) / (msr + (k - 1) * mse + k * (msc - mse) / n)
+
+
+@pytest.fixture(scope="module")
+def reviewed(tmp_path_factory):
+    """A store of six queued phantom scans that two simulated reviewers decided through ``qa review``."""
+    import numpy as np
+
+    from hipfrac_core.pipeline import segment_stage
+
+    d = tmp_path_factory.mktemp("reviewed")
+    db = str(d / "ag.sqlite")
+    rng = np.random.default_rng(11)
+    images, decisions = {}, {}
+    p = argparse.ArgumentParser()
+    qa.register(p.add_subparsers())
+    for seed in range(21, 27):
+        img = make_hip_phantom(seed=seed, spacing_mm=0.5).image
+        path = write_dicom(img, d / f"hip{seed}.dcm", patient_id=f"{PID}-{seed}")
+        qa.run_add(p.parse_args(["qa", "add", str(path), "--db", db, "--image-root", str(d)]))
+        images[seed] = path
+    with Store(db) as s:
+        items = sorted(s.queue(status=None), key=lambda i: i.id)
+    for item, seed in zip(items, images):
+        geo = segment_stage(make_hip_phantom(seed=seed, spacing_mm=0.5).image)
+        (cx, cy), r = geo.head_center_px, geo.head_radius_px
+        for reviewer, shift in (("reader-a", 0.0), ("reader-b", 1.0)):  # reader b puts the head 0.5 mm lower
+            if reviewer == "reader-a" and item.id % 3 == 0:
+                argv, value = ["--accept"], None
+            else:
+                circle = [cx + rng.normal(0, 1.0), cy + shift + rng.normal(0, 1.0), r + rng.normal(0, 0.7)]
+                text = ",".join(f"{v:.6f}" for v in circle)
+                argv, value = ["--head-circle", text], {"head_circle": [float(v) for v in text.split(",")]}
+            qa.run_review(p.parse_args(["qa", "review", str(item.id), "--db", db, "--reviewer", reviewer,
+                                        "--image-root", str(d), *argv]))
+            decisions[(item.id, reviewer)] = (images[seed], value)
+    return db, items, decisions
+
+
+def test_agreement_of_two_simulated_reviewers_matches_a_direct_computation(reviewed, capsys):
+    import numpy as np
+
+    from hipfrac_core.qa.measure import QUANTITIES, review_measurements
+
+    db, items, decisions = reviewed
+    code, ag = _run(["qa", "agreement", "--db", db, "--json"], capsys)
+    assert code == 0 and list(ag["quantities"]) == list(QUANTITIES) and not ag["skipped"]
+    assert ag["items_decided_by_two_or_more"] == len(items) and ag["reference_load"]["case"] == "fixed-head"
+    # each decision measured afresh from its image, without the store
+    direct = {key: review_measurements(path, value) for key, (path, value) in decisions.items()}
+    for q in QUANTITIES:
+        got = ag["quantities"][q]
+        assert got["reviewers"] == ["reader-a", "reader-b"] and got["n"] == len(items)
+        x = np.array([[direct[(i.id, r)][q] for r in ("reader-a", "reader-b")] for i in items])
+        icc = _icc_2_1(x)
+        assert got["icc_2_1"]["icc"] == pytest.approx(icc, rel=1e-9, abs=1e-12)
+        assert got["icc_2_1"]["lower"] < icc < got["icc_2_1"]["upper"]
+        d = x[:, 0] - x[:, 1]
+        ba = got["bland_altman"]["reader-a - reader-b"]
+        assert ba["n"] == len(items) and ba["bias"] == pytest.approx(d.mean(), rel=1e-9, abs=1e-12)
+        assert ba["lower_loa"] == pytest.approx(d.mean() - 1.96 * d.std(ddof=1), rel=1e-9)
+        assert ba["upper_loa"] == pytest.approx(d.mean() + 1.96 * d.std(ddof=1), rel=1e-9)
+    # reader b's head centres are lower (larger y) by about 0.5 mm: the bias says so
+    assert ag["quantities"]["head_center_y_mm"]["bland_altman"]["reader-a - reader-b"]["bias"] < 0
     # the one-quantity form gives the same numbers
     code, one = _run(["qa", "agreement", "--db", db, "--quantity", "neck_width_mm", "--json"], capsys)
-    assert one["icc_2_1"] == got["icc_2_1"] and one["bland_altman"] == got["bland_altman"]
+    assert one["quantities"]["neck_width_mm"] == ag["quantities"]["neck_width_mm"]
+
+
+def test_agreement_counts_only_decisions_in_force(reviewed, tmp_path, capsys):
+    import shutil
+
+    db, items, _ = reviewed
+    copy = str(tmp_path / "copy.sqlite")
+    shutil.copy(db, copy)
+    with Store(copy) as s:  # reader-b's decision on the first item is undone: it no longer counts
+        s.undo_review(s.open_review(items[0].id), reviewer="reader-b")
+    code, ag = _run(["qa", "agreement", "--db", copy, "--json"], capsys)
+    assert ag["quantities"]["head_radius_mm"]["n"] == len(items) - 1
+    assert items[0].id not in ag["quantities"]["head_radius_mm"]["targets"]
+    with pytest.raises(InputError, match="needs >= 2 reviewers"):
+        _run(["qa", "agreement", "--db", copy, "--quantity", "femur_length_mm"], capsys)
+
+
+def test_agreement_ignores_measurements_without_decisions(tmp_path, capsys):
+    db = str(tmp_path / "m.sqlite")
+    with Store(db) as s:
+        key = s.add_patient("study-1")
+        for k in range(4):
+            seg = s.add_segmentation(s.add_scan(key, f"{k:064x}", kind="hip"), {"ok": True}, {"priority": 0.1})
+            for reader in ("a", "b"):
+                s.add_measurement(seg.segmentation_id, reviewer=reader, quantity="neck_width_mm", value=30.0 + k)
+    with pytest.raises(InputError, match="needs >= 2 reviewers"):
+        _run(["qa", "agreement", "--db", db, "--json"], capsys)
