@@ -52,7 +52,7 @@ import argparse
 
 from hipfrac_core.cli.common import emit_json, parse_head_circle, positive_number
 
-__all__ = ["register", "run_add", "run_queue", "run_review", "run_status", "run_export", "run_measure", "decision_tables",
+__all__ = ["register", "run_add", "run_queue", "run_review", "run_status", "run_export", "run_measure",
            "run_agreement"]
 
 
@@ -272,9 +272,10 @@ def _scan_image(store, item, root):
 def _record_measurements(store, item, reviewer, status, value, root, neck_abmd):
     """Measure a decision and record it (store.add_measurement); (measurements, None) or (None, why not)."""
     from hipfrac_core.errors import HipfracError
+    from hipfrac_core.qa.agreement import MEASURED_STATUSES
     from hipfrac_core.qa.measure import review_measurements
 
-    if status not in ("accepted", "corrected"):
+    if status not in MEASURED_STATUSES:
         return None, f"a decision of {status!r} measures nothing"
     img, why = _scan_image(store, item, root)
     if img is None:
@@ -291,6 +292,7 @@ def _record_measurements(store, item, reviewer, status, value, root, neck_abmd):
 def run_review(args: argparse.Namespace) -> int:
     import sys
 
+    from hipfrac_core.qa.agreement import MEASURED_STATUSES
     from hipfrac_core.store import ReviewItem
 
     status, value, comment = _decision(args)
@@ -301,7 +303,7 @@ def run_review(args: argparse.Namespace) -> int:
         saved = store.save_review(opened, reviewer=args.reviewer, status=status, value=value, comment=comment)
         got, why = _record_measurements(store, saved, args.reviewer, status, value, args.image_root,
                                         args.neck_abmd)
-    if why is not None and status in ("accepted", "corrected"):
+    if why is not None and status in MEASURED_STATUSES:
         print(f"hipfrac qa review: measurements skipped: {why}", file=sys.stderr)
     if args.json:
         emit_json({"ok": True, "item": saved.to_dict(), "measurements": got, "measurements_skipped": why})
@@ -399,37 +401,6 @@ def run_measure(args: argparse.Namespace) -> int:
     return 0
 
 
-def decision_tables(store, quantities) -> tuple[dict, dict]:
-    """quantity -> {review item: {reviewer: value}} over the items two or more reviewers decided.
-
-    A reviewer's decision is the newest one of theirs in force on the item
-    (:meth:`Store.decisions`: undone decisions are gone); accepted and
-    corrected decisions count, with the value recorded for that reviewer
-    on the item's segmentation.  Also returns a summary: items with decisions by
-    two or more reviewers, and how many of those the reviewers disagreed on
-    (one rejected what another accepted or corrected).
-    """
-    measured = {q: store.measurements(q) for q in quantities}
-    tables = {q: {} for q in quantities}
-    multi = split = 0
-    for item in store.queue(status=None):
-        latest = {}
-        for status, _value, reviewer in store.decisions(item.id):
-            latest[reviewer] = status
-        latest = {r: st for r, st in latest.items() if st != "open"}
-        if len(latest) < 2:
-            continue
-        multi += 1
-        split += len({st == "rejected" for st in latest.values()}) > 1
-        usable = [r for r, st in latest.items() if st in ("accepted", "corrected")]
-        for q in quantities:
-            row = {r: measured[q][item.segmentation_id][r] for r in usable
-                   if r in measured[q].get(item.segmentation_id, {})}
-            if len(row) >= 2:
-                tables[q][item.id] = row
-    return tables, {"items_decided_by_two_or_more": multi, "items_rejected_by_some_only": split}
-
-
 def _print_agreement(a: dict) -> None:
     icc = a["icc_2_1"]
     print(f"{a['quantity']}: {a['n']} items, reviewers {', '.join(a['reviewers'])}")
@@ -441,14 +412,14 @@ def _print_agreement(a: dict) -> None:
 
 def run_agreement(args: argparse.Namespace) -> int:
     from hipfrac_core.errors import InputError
-    from hipfrac_core.qa.agreement import quantity_agreement
+    from hipfrac_core.qa.agreement import quantity_agreement, reviewer_tables
     from hipfrac_core.qa.measure import QUANTITIES, reference_load_dict
 
     with _store(args) as store:
         stored = store.quantities()
         names = ([args.quantity] if args.quantity is not None
                  else [q for q in QUANTITIES if q in stored] + [q for q in stored if q not in QUANTITIES])
-        tables, summary = decision_tables(store, names)
+        tables, summary = reviewer_tables(store, names)
     if not names:
         raise InputError("the store has no measurements of reviewed items; record decisions with "
                          "`hipfrac qa review ... --image-root DIR` (or readers' values with `hipfrac qa measure`)")

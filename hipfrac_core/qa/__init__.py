@@ -11,8 +11,16 @@ queues them with their flags (``hipfrac qa queue MANIFEST.csv``).
 :mod:`.measure` and :mod:`.queue` are imported by name (they pull in the
 segmentation and FE, or Dask), not from here.
 """
-from hipfrac_core.qa.agreement import ICC, BlandAltman, QuantityAgreement, bland_altman, icc_2_1, quantity_agreement
+from hipfrac_core.qa.agreement import (
+                                       ICC,
+                                       BlandAltman,
+                                       QuantityAgreement,
+                                       bland_altman,
+                                       icc_2_1,
+                                       quantity_agreement,
+                                       reviewer_tables,
+)
 from hipfrac_core.qa.flags import POPULATION_RANGES, QAFlag, QAResult, flag_segmentation
 
 __all__ = ["QAFlag", "QAResult", "POPULATION_RANGES", "flag_segmentation", "BlandAltman", "ICC", "QuantityAgreement",
-           "bland_altman", "icc_2_1", "quantity_agreement"]
+           "bland_altman", "icc_2_1", "quantity_agreement", "reviewer_tables"]

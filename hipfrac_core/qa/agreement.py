@@ -16,6 +16,9 @@
   decisions measure, :mod:`hipfrac_core.qa.measure`): ICC(2,1) over the
   targets every reviewer measured, Bland-Altman for each pair of reviewers
   over the targets both measured.
+* :func:`reviewer_tables` -- those tables from a case store
+  (:class:`hipfrac_core.store.Store`): the decisions in force on each review
+  item (its audit log) and the measurements recorded for them.
 
 Shrout & Fleiss's worked example (6 targets, 4 judges; their Table 2):
 
@@ -37,7 +40,10 @@ from scipy import stats
 from hipfrac_core.errors import InputError
 
 __all__ = ["BlandAltman", "ICC", "QuantityAgreement", "bland_altman", "icc_2_1", "quantity_agreement",
-           "MIN_TARGETS"]
+           "reviewer_tables", "MIN_TARGETS", "MEASURED_STATUSES"]
+
+#: Decisions that measure the segmentation (a rejection says it cannot be measured).
+MEASURED_STATUSES = ("accepted", "corrected")
 
 #: Fewest targets (rated by every reviewer, or by both of a pair) an agreement is computed on.
 MIN_TARGETS = 3
@@ -206,3 +212,36 @@ def quantity_agreement(quantity: str, table: Mapping[object, Mapping[str, float]
         pairs[f"{a} - {b}"] = bland_altman([table[t][a] for t in both], [table[t][b] for t in both])
     return QuantityAgreement(quantity=quantity, reviewers=reviewers, n=len(complete), targets=tuple(complete),
                              icc_2_1=icc_2_1(x), bland_altman=pairs)
+
+
+def reviewer_tables(store, quantities) -> tuple[dict, dict]:
+    """quantity -> {review item id: {reviewer: value}} over the items two or more reviewers decided.
+
+    ``store`` is a :class:`hipfrac_core.store.Store`.  A reviewer's decision
+    on an item is their newest one in force (:meth:`Store.decisions`: an
+    undone decision is gone; "open" is no decision); accepted and corrected
+    decisions count, with the value the store holds for that reviewer on
+    the item's segmentation (:meth:`Store.measurements`, recorded when the
+    decision was saved).  Also returns a summary:
+    ``items_decided_by_two_or_more`` and ``items_rejected_by_some_only``
+    (one reviewer rejected what another accepted or corrected).
+    """
+    measured = {q: store.measurements(q) for q in quantities}
+    tables: dict = {q: {} for q in quantities}
+    multi = split = 0
+    for item in store.queue(status=None):
+        latest: dict[str, str] = {}
+        for status, _value, reviewer in store.decisions(item.id):
+            latest[reviewer] = status  # oldest first: a reviewer's newest decision wins
+        latest = {r: st for r, st in latest.items() if st != "open"}
+        if len(latest) < 2:
+            continue
+        multi += 1
+        split += len({st == "rejected" for st in latest.values()}) > 1
+        usable = [r for r, st in latest.items() if st in MEASURED_STATUSES]
+        for q in quantities:
+            have = measured[q].get(item.segmentation_id, {})
+            row = {r: have[r] for r in usable if r in have}
+            if len(row) >= 2:
+                tables[q][item.id] = row
+    return tables, {"items_decided_by_two_or_more": multi, "items_rejected_by_some_only": split}
