@@ -15,6 +15,7 @@ from pathlib import Path
 
 import pytest
 
+from hipfrac_core.assessment import AssessOptions
 from hipfrac_core.cli import main
 from hipfrac_core.cohort.manifest import read_manifest
 from hipfrac_core.cohort.reviews import open_store
@@ -235,3 +236,16 @@ def test_store_needs_the_default_function(cohort_dir, tmp_path):
     with open_store(tmp_path / "s.sqlite") as store, pytest.raises(TypeError, match="custom func"):
         run_cohort(read_manifest(cohort_dir / "manifest.csv"), tmp_path / "o", func=lambda r: {}, workers=0,
                    progress=False, store=store)
+
+
+def test_corrections_travel_with_their_row_to_dask_workers(queued, tmp_path):
+    manifest, db, items = queued
+    with open_store(db) as store:
+        circle = _moved_circle(store, items[PIDS[1]])
+    _review(db, items[PIDS[1]], "corrected", head_circle=circle)
+    with open_store(db) as store:
+        run = run_cohort(read_manifest(manifest), tmp_path / "run", workers=1, processes=False, progress=False,
+                         store=store, options=AssessOptions(nonsubject_specific=False))
+    assert run.engine.startswith("dask") and (run.n_ok, run.n_failed) == (3, 0)
+    got = {p: [c["value"] for c in _patient(tmp_path / "run", p)["record"]["corrections"]] for p in PIDS}
+    assert got == {PIDS[0]: [], PIDS[1]: [circle], PIDS[2]: []}
