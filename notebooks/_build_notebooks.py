@@ -1,6 +1,6 @@
 """Generate the teaching notebooks (plain .ipynb JSON, no outputs).
 
-    .venv/bin/python notebooks/_build_notebooks.py            # write all seven
+    .venv/bin/python notebooks/_build_notebooks.py            # write all eight
     .venv/bin/python notebooks/_build_notebooks.py --execute  # and run them, printing times
 
 The notebooks are a short course built on the real core: every number is
@@ -1129,6 +1129,172 @@ pd.DataFrame(rows).set_index("prior").round(3)
            effect with the width of the distribution from the prior.
         3. Repeat section 2 with `seed=1` and with `n=2048`.  How much do the quantiles and the share move,
            and is that consistent with the reported standard error?
+        """),
+    ])
+
+
+@notebook
+def nb_08_segmentation_qa():
+    return build("08_segmentation_qa", "08 — Segmentation QA: two reviewers, and how well they agree", [
+        "hipfrac_core.qa.measure", "hipfrac_core.qa.agreement", "hipfrac_core.qa.flags", "hipfrac_core.store",
+        "hipfrac_core.phantoms.hip",
+    ], [
+        md("""
+        The femur level starts from a segmentation (notebook 04), and an automatic segmentation can be
+        wrong.  The QA workstation (`hipfrac qa`, issue 14) flags each automatic segmentation, queues it
+        by priority, and lets reviewers **accept** it, **reject** it, or **correct** it (a head circle, a
+        neck region).  Every decision is a row of an append-only audit log in the case store.
+
+        When two reviewers decide the same scans, how far apart are their results?  For each decision
+        `hipfrac_core.qa.measure.review_measurements` re-segments the image with the decision's corrections
+        and measures the head centre (x, y), the head radius, the neck width, the neck-shaft angle and the
+        neck FRI — the FRI under **one reference load** for everyone (fixed head, the van den Kroonenberg
+        force of a 70 kg, 1.60 m body), so it compares segmentations, not falls.  Agreement is then
+        measured two ways:
+
+        * **Bland–Altman** (Lancet 1986): the mean difference between the reviewers (bias) and the 95 %
+          limits of agreement, bias ± 1.96 SD of the differences;
+        * **ICC(2,1)** (Shrout & Fleiss 1979): two-way random effects, absolute agreement, single rater —
+          the share of the variance that is between patients, with its 95 % CI (McGraw & Wong 1996).
+
+        Here: ten synthetic hip scans (phantoms with known anatomy), and two simulated reviewers.
+        """),
+        code(SETUP + """
+import tempfile
+from pathlib import Path
+
+from hipfrac_core.imaging import load_image
+from hipfrac_core.phantoms.hip import make_hip_phantom
+from hipfrac_core.phantoms.io import write_dicom
+from hipfrac_core.pipeline import segment_stage
+from hipfrac_core.qa.agreement import icc_2_1, quantity_agreement, reviewer_tables
+from hipfrac_core.qa.flags import flag_segmentation
+from hipfrac_core.qa.measure import QUANTITIES, reference_load_dict, review_measurements
+from hipfrac_core.store import Store
+
+tmp = tempfile.TemporaryDirectory(prefix="hipfrac-qa-")   # removed when the kernel stops
+work = Path(tmp.name)
+store = Store(work / "qa.sqlite", image_root=work)
+scans = {}
+for k, seed in enumerate(range(21, 31)):
+    path = write_dicom(make_hip_phantom(seed=seed, spacing_mm=0.5).image, work / f"hip{k:02d}.dcm",
+                       patient_id=f"NB08-{k:02d}")
+    img = load_image(path, scan_type="hip")
+    geo = segment_stage(img)
+    scan = store.add_scan(store.add_patient(f"study-{k:02d}"), img, path=path)
+    item = store.add_segmentation(scan, geo, flag_segmentation(geo, img))
+    scans[item.id] = (img, geo)
+pd.DataFrame([{"item": i.id, "patient": i.patient_key, "priority": round(i.priority, 3),
+               "flags": ", ".join(i.qa_flags["raised"]) or "-"} for i in store.queue(status=None)]).set_index("item")
+"""),
+        md("""
+        ## 1. Two simulated reviewers
+        Reviewer **a** accepts the segmentations low in the queue (QA priority below 0.1) and redraws the
+        head circle of the others, with a small random error (SD 0.6 px = 0.3 mm).  Reviewer **b** redraws every head circle,
+        systematically 1 px lower and 1 px larger than the automatic one, with a larger error (SD 0.8 px).
+        Each save is checked against the version the reviewer opened (optimistic locking) and written to
+        the audit log; the measurements of the decision are recorded with it, as `hipfrac qa review` and
+        the GUI do.
+        """),
+        code("""
+rng = np.random.default_rng(8)
+for item_id, (img, geo) in scans.items():
+    (cx, cy), r = geo.head_center_px, geo.head_radius_px
+    for reviewer, down_px, bigger_px, sd_px in (("reader-a", 0.0, 0.0, 0.6), ("reader-b", 1.0, 1.0, 0.8)):
+        opened = store.open_review(item_id)
+        if reviewer == "reader-a" and opened.priority < 0.1:
+            status, value = "accepted", None
+        else:
+            circle = [cx + rng.normal(0, sd_px), cy + down_px + rng.normal(0, sd_px), r + bigger_px + rng.normal(0, sd_px)]
+            status, value = "corrected", {"head_circle": [float(v) for v in circle]}
+        store.save_review(opened, reviewer=reviewer, status=status, value=value)
+        for quantity, v in review_measurements(img, value).items():
+            store.add_measurement(opened.segmentation_id, reviewer=reviewer, quantity=quantity, value=v)
+audit = pd.DataFrame([a.to_dict() for a in store.audit_log()])[["who", "what", "review_item_id", "new_value"]]
+audit["new_value"] = audit["new_value"].map(str)
+audit.head(6)
+"""),
+        md("""
+        ## 2. Agreement per quantity
+        `reviewer_tables` collects, per quantity, the values of the reviewers whose decision on an item is
+        in force (an undone decision no longer counts; a rejection measures nothing); `quantity_agreement`
+        computes ICC(2,1) and Bland–Altman from them — the same code as `hipfrac qa agreement`.
+        """),
+        code("""
+tables, summary = reviewer_tables(store, QUANTITIES)
+agreement = {q: quantity_agreement(q, tables[q]) for q in QUANTITIES}
+rows = {}
+for q, a in agreement.items():
+    ba = a.bland_altman["reader-a - reader-b"]
+    rows[q] = {"n": a.n, "ICC(2,1)": a.icc_2_1.icc, "ICC 95 % CI low": a.icc_2_1.lower,
+               "ICC 95 % CI high": a.icc_2_1.upper, "bias a - b": ba.bias, "95 % LoA low": ba.lower_loa,
+               "95 % LoA high": ba.upper_loa}
+print(summary)
+print("neck FRI reference load:", round(reference_load_dict()["impact_force_N"]), "N,",
+      reference_load_dict()["source"])
+pd.DataFrame(rows).T
+"""),
+        md("""
+        Reviewer b draws the head 1 px (0.5 mm) lower and 1 px larger than the automatic circle, so the
+        biases a − b of the head-centre **y** and of the head radius are negative, of the order of
+        −0.5 mm — with ten scans and these random errors the estimate itself is uncertain (`bias_ci` of
+        each Bland–Altman result).  Bland–Altman separates this systematic part from the random scatter
+        (the width of the limits).  ICC(2,1) is *absolute* agreement, so
+        a systematic offset lowers it too; it is high when the patients differ much more than the
+        reviewers do (the head-centre coordinates, which move with positioning), and lower for a quantity
+        that varies little between these phantoms.
+
+        ## 3. Bland–Altman plots
+        Each point is one scan: the mean of the two reviewers against their difference; the solid line is
+        the bias, the dashed lines the 95 % limits of agreement.
+        """),
+        code("""
+fig, axs = plt.subplots(2, 3, figsize=(13, 7))
+for ax, (q, a) in zip(axs.ravel(), agreement.items()):
+    x = np.array([[tables[q][t][r] for r in a.reviewers] for t in a.targets])
+    ba = a.bland_altman["reader-a - reader-b"]
+    ax.scatter(x.mean(axis=1), x[:, 0] - x[:, 1])
+    ax.axhline(ba.bias, color="k")
+    ax.axhline(ba.lower_loa, color="k", ls="--")
+    ax.axhline(ba.upper_loa, color="k", ls="--")
+    ax.axhline(0.0, color="grey", lw=0.5)
+    ax.set_title(q)
+    ax.set_xlabel("mean of the two reviewers")
+    ax.set_ylabel("reader-a - reader-b")
+plt.tight_layout(); plt.show()
+"""),
+        md("""
+        ## 4. The command line gives the same numbers
+        `hipfrac qa agreement --db qa.sqlite` reads the same store:
+        """),
+        code("""
+from hipfrac_core.cli import main
+
+exit_code = main(["qa", "agreement", "--db", str(work / "qa.sqlite"), "--quantity", "head_center_y_mm"])
+"""),
+        md("""
+        ## 5. Checking ICC(2,1) against the literature
+        Shrout & Fleiss (1979), Table 2: six targets rated by four judges.  Their worked example gives the
+        mean squares BMS = 11.24, JMS = 32.49, EMS = 1.02 and ICC(2,1) = 0.29; the 95 % CI 0.019-0.76 is
+        McGraw & Wong's (case 2A), as R's `psych::ICC` prints it.  `tests/qa/test_agreement.py` checks the
+        same numbers.
+        """),
+        code("""
+shrout_fleiss = [[9, 2, 5, 8], [6, 1, 3, 2], [8, 4, 6, 8], [7, 1, 2, 6], [10, 5, 6, 9], [6, 2, 4, 7]]
+sf = icc_2_1(shrout_fleiss)
+pd.Series({"ICC(2,1)": sf.icc, "95 % CI low": sf.lower, "95 % CI high": sf.upper, "F": sf.f,
+           "BMS": sf.ms_rows, "JMS": sf.ms_columns, "EMS": sf.ms_error}).round(3)
+"""),
+        md("""
+        ## Exercises
+
+        1. Make reviewer b unbiased (`down_px = bigger_px = 0`) and rerun sections 1-3.  Which ICCs rise, and
+           does the width of the limits of agreement change?
+        2. Let reviewer b reject one scan (`status = "rejected"`, `value = None`, no measurements).  How do
+           `summary` and `n` change?  Then undo it with `store.undo_review(store.open_review(item_id),
+           reviewer="reader-b")` and check that the item counts again only if b's earlier decision is back.
+        3. With ten scans the ICC's confidence interval is wide.  How many scans would you need for a lower
+           bound above 0.9 on the neck width, judging from rerunning the notebook with 20 and 40 phantoms?
         """),
     ])
 
