@@ -242,57 +242,11 @@ def _decision(args) -> tuple[str, dict | None, str | None]:
     return "corrected", value, args.comment
 
 
-def _scan_image(store, item, root):
-    """The hip image of a review item's scan, found under ``root``; (image, None) or (None, why not)."""
-    from hipfrac_core.errors import HipfracError
-    from hipfrac_core.imaging import load_image
-    from hipfrac_core.io_utils import safe_join
-
-    scan = store.scan(item.scan_id)
-    if not scan["relative_path"]:
-        return None, (f"scan {scan['id']} has no stored path (it was added without an image root), so its image "
-                      "cannot be found")
-    try:
-        path = safe_join(root, scan["relative_path"])
-    except HipfracError as e:
-        return None, str(e)
-    if not path.is_file():
-        return None, f"the scan's image {scan['relative_path']!r} is not under --image-root {str(root)!r}"
-    try:
-        img = load_image(path, spacing_mm=scan["spacing_mm"], scan_type="hip", side=scan["side"],
-                         include_identifiers=False)
-    except HipfracError as e:
-        return None, f"the scan's image {scan['relative_path']!r} cannot be read: {e}"
-    if img.provenance.sha256 and img.provenance.sha256 != scan["image_sha256"]:
-        return None, (f"{scan['relative_path']!r} under {str(root)!r} is not the scan the item was segmented "
-                      "from (its SHA-256 differs)")
-    return img, None
-
-
-def _record_measurements(store, item, reviewer, status, value, root, neck_abmd):
-    """Measure a decision and record it (store.add_measurement); (measurements, None) or (None, why not)."""
-    from hipfrac_core.errors import HipfracError
-    from hipfrac_core.qa.agreement import MEASURED_STATUSES
-    from hipfrac_core.qa.measure import review_measurements
-
-    if status not in MEASURED_STATUSES:
-        return None, f"a decision of {status!r} measures nothing"
-    img, why = _scan_image(store, item, root)
-    if img is None:
-        return None, why
-    try:
-        got = review_measurements(img, value, neck_abmd_g_cm2=neck_abmd)
-    except HipfracError as e:
-        return None, str(e)
-    for quantity, v in got.items():
-        store.add_measurement(item.segmentation_id, reviewer=reviewer, quantity=quantity, value=v)
-    return got, None
-
-
 def run_review(args: argparse.Namespace) -> int:
     import sys
 
     from hipfrac_core.qa.agreement import MEASURED_STATUSES
+    from hipfrac_core.qa.measure import record_review_measurements
     from hipfrac_core.store import ReviewItem
 
     status, value, comment = _decision(args)
@@ -301,8 +255,8 @@ def run_review(args: argparse.Namespace) -> int:
         version = now.version if args.version is None else args.version
         opened = ReviewItem(**{**now.to_dict(), "version": version})  # as the reviewer opened it
         saved = store.save_review(opened, reviewer=args.reviewer, status=status, value=value, comment=comment)
-        got, why = _record_measurements(store, saved, args.reviewer, status, value, args.image_root,
-                                        args.neck_abmd)
+        got, why = record_review_measurements(store, saved, reviewer=args.reviewer, status=status, value=value,
+                                              image_root=args.image_root, neck_abmd_g_cm2=args.neck_abmd)
     if why is not None and status in MEASURED_STATUSES:
         print(f"hipfrac qa review: measurements skipped: {why}", file=sys.stderr)
     if args.json:

@@ -41,12 +41,14 @@ import os
 from typing import Any, Mapping
 
 from hipfrac_core.body.empirical import kroonenberg_force_n
-from hipfrac_core.errors import AssessmentFailed, CalibrationError, InputError
+from hipfrac_core.errors import AssessmentFailed, CalibrationError, HipfracError, InputError
 from hipfrac_core.imaging.image import DXAImage
+from hipfrac_core.io_utils import safe_join
 from hipfrac_core.pipeline import LoadCase, fe_stage, segment_stage
+from hipfrac_core.qa.agreement import MEASURED_STATUSES
 
 __all__ = ["QUANTITIES", "REFERENCE_BODY", "REFERENCE_LOAD", "SEGMENTATION_KINDS", "review_measurements",
-           "reference_load_dict"]
+           "reference_load_dict", "scan_image", "record_review_measurements"]
 
 #: The quantities :func:`review_measurements` returns, in this order (``neck_fri`` only with aBMD).
 QUANTITIES = ("head_center_x_mm", "head_center_y_mm", "head_radius_mm", "neck_width_mm", "neck_shaft_angle_deg",
@@ -145,3 +147,65 @@ def review_measurements(image: DXAImage | str | os.PathLike, value: Mapping[str,
         return out  # an uncalibrated image without a reported aBMD: no FRI (module doc)
     out["neck_fri"] = float(fe.fri["neck"])
     return out
+
+
+def scan_image(store, item, image_root: str | os.PathLike) -> tuple[DXAImage | None, str | None]:
+    """The hip image a review item was segmented from, found under ``image_root``.
+
+    ``store`` is a :class:`hipfrac_core.store.Store`; the scan's stored
+    ``relative_path`` is resolved against ``image_root`` (it may not leave
+    it) and the file must be the scan that was segmented (same SHA-256).
+
+    Returns
+    -------
+    (image, None), or (None, why it cannot be used) -- one line.
+    """
+    from hipfrac_core.imaging import load_image
+
+    scan = store.scan(item.scan_id)
+    rel = scan["relative_path"]
+    if not rel:
+        return None, (f"scan {scan['id']} has no stored path (it was added without an image root), so its image "
+                      "cannot be found")
+    try:
+        path = safe_join(image_root, rel)
+    except HipfracError as e:
+        return None, str(e)
+    if not path.is_file():
+        return None, f"the scan's image {rel!r} is not under --image-root {str(image_root)!r}"
+    try:
+        img = load_image(path, spacing_mm=scan["spacing_mm"], scan_type="hip", side=scan["side"],
+                         include_identifiers=False)
+    except HipfracError as e:
+        return None, f"the scan's image {rel!r} cannot be read: {e}"
+    if img.provenance.sha256 and img.provenance.sha256 != scan["image_sha256"]:
+        return None, f"{rel!r} under {str(image_root)!r} is not the scan the item was segmented from (SHA-256 differs)"
+    return img, None
+
+
+def record_review_measurements(store, item, *, reviewer: str, status: str, value: Mapping[str, Any] | None,
+                               image_root: str | os.PathLike,
+                               neck_abmd_g_cm2: float | None = None) -> tuple[dict | None, str | None]:
+    """Measure a saved decision on ``item`` and record it (``store.add_measurement``, one row per quantity).
+
+    Only accepts and corrections measure anything; the image is found with
+    :func:`scan_image`.  A decision that cannot be measured (no image, a
+    segmentation that fails under its corrections) is not an error: the
+    decision stands, and the reason is returned instead.
+
+    Returns
+    -------
+    (measurements, None) or (None, why they were skipped) -- one line.
+    """
+    if status not in MEASURED_STATUSES:
+        return None, f"a decision of {status!r} measures nothing"
+    img, why = scan_image(store, item, image_root)
+    if img is None:
+        return None, why
+    try:
+        got = review_measurements(img, value, neck_abmd_g_cm2=neck_abmd_g_cm2)
+    except HipfracError as e:
+        return None, str(e)
+    for quantity, v in got.items():
+        store.add_measurement(item.segmentation_id, reviewer=reviewer, quantity=quantity, value=v)
+    return got, None

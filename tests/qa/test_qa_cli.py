@@ -305,3 +305,37 @@ def test_agreement_ignores_measurements_without_decisions(tmp_path, capsys):
                 s.add_measurement(seg.segmentation_id, reviewer=reader, quantity="neck_width_mm", value=30.0 + k)
     with pytest.raises(InputError, match="needs >= 2 reviewers"):
         _run(["qa", "agreement", "--db", db, "--json"], capsys)
+
+
+def test_a_stale_version_exits_2_naming_the_other_reviewer(tmp_path, capfd):
+    from hipfrac_core.cli import main
+
+    db = str(tmp_path / "c.sqlite")
+    with Store(db) as s:
+        scan = s.add_scan(s.add_patient("study-1"), "0" * 64, kind="hip")
+        item = s.add_segmentation(scan, {"ok": True}, {"priority": 0.1})
+    assert main(["qa", "review", str(item.id), "--db", db, "--reviewer", "dr.a", "--accept"]) == 0
+    capfd.readouterr()
+    assert main(["qa", "review", str(item.id), "--db", db, "--reviewer", "dr.b", "--reject", "blurred",
+                 "--version", "1"]) == 2
+    err = capfd.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "dr.a" in err[0] and "UTC" in err[0]
+    with Store(db) as s:
+        assert s.decisions(item.id) == [("accepted", None, "dr.a")]  # nothing of dr.b's was saved
+
+
+def test_measurements_are_skipped_for_a_file_that_is_not_the_scan(scans, tmp_path, capsys):
+    import shutil
+
+    root, paths = scans
+    db = str(tmp_path / "s.sqlite")
+    _run(["qa", "add", str(paths[0]), "--db", db, "--image-root", str(root)], capsys)
+    other = tmp_path / "root"
+    other.mkdir()
+    shutil.copy(paths[1], other / paths[0].name)  # the same name, another scan
+    code, r, err = _run(["qa", "review", "1", "--db", db, "--reviewer", "dr.a", "--accept", "--image-root",
+                         str(other), "--json"], capsys, with_stderr=True)
+    assert r["item"]["status"] == "accepted" and r["measurements"] is None
+    assert "SHA-256 differs" in r["measurements_skipped"] and "SHA-256 differs" in err
+    with Store(db) as s:
+        assert s.quantities() == []
