@@ -3,7 +3,8 @@
 Only when the app has a case store (``hipapp --db DB``): without one
 nothing is looked up or written.  :class:`PatientHistory` is a param model
 (it never imports panel); the Patient step lists :meth:`PatientHistory.visits_for`,
-the Report step's "Write report to folder" calls :meth:`PatientHistory.export`.
+the Report step's exports (written to a folder or downloaded) go through
+:meth:`PatientHistory.export` / :meth:`PatientHistory.report_bytes`.
 
 The patient is pseudonymous, as in ``hipfrac assess --db``: the key the
 user typed, else the store's keyed hash of the hip scan's DICOM Patient ID
@@ -17,6 +18,8 @@ history; neither the key nor the ID reaches a report.
 """
 from __future__ import annotations
 
+import tempfile
+import weakref
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -28,7 +31,7 @@ from hipfrac_core.errors import HipfracError, InputError
 from hipfrac_core.report import Trend, prepare_output_folder, write_report
 from hipfrac_core.store import Store
 
-__all__ = ["PatientHistory", "HistoryListing", "NO_PATIENT_ID"]
+__all__ = ["PatientHistory", "HistoryListing", "NO_PATIENT_ID", "history_of"]
 
 #: What the Patient step says when there is no key to look the patient up by.
 NO_PATIENT_ID = ("This hip scan has no DICOM Patient ID, so its earlier visits cannot be looked up. Type the "
@@ -65,6 +68,7 @@ class PatientHistory(param.Parameterized):
 
     db = param.String(default=None, allow_None=True, doc="Case store, or None: no history.")
     patient_key = param.String(default="", doc="A pseudonymous key the user typed (wins over the Patient ID).")
+    recorded = param.Integer(default=0, doc="How many assessments this model added (views watch it to re-list).")
 
     @property
     def enabled(self) -> bool:
@@ -110,6 +114,10 @@ class PatientHistory(param.Parameterized):
     def record(self, state, assessment) -> Trend:
         """Add ``assessment`` (of the loaded case) to the patient's record; return the patient's trend.
 
+        A case already stored for the patient (the same case hash: the same
+        inputs) is not added again -- writing and downloading the same report
+        is one visit.
+
         Raises
         ------
         InputError
@@ -123,8 +131,14 @@ class PatientHistory(param.Parameterized):
         if key is None and pid is None:
             raise InputError(NO_PATIENT_ID)
         with Store(self.db) as store:
-            key, _ = record_assessment(store, assessment, patient_key=key, patient_id=pid)
-            rows = visit_rows(store, key)
+            known = key if key is not None else store.patient_key(pid)
+            rows = visit_rows(store, known)
+            added = not any(r["case_hash"] == assessment.case_hash for r in rows)
+            if added:
+                key, _ = record_assessment(store, assessment, patient_key=key, patient_id=pid)
+                rows = visit_rows(store, key)
+        if added:
+            self.recorded += 1
         return Trend.from_history(rows, current_case_hash=assessment.case_hash)
 
     def export(self, state, out_dir: str | None = None) -> tuple[dict[str, Path], Trend]:
@@ -150,6 +164,36 @@ class PatientHistory(param.Parameterized):
         paths = write_report(a, folder_p, include_identifiers=state.include_identifiers, ensemble=ensemble,
                              trend=trend)
         return {k: Path(v) for k, v in dict(paths).items()}, trend
+
+    def report_bytes(self, state) -> tuple[dict[str, bytes], Trend]:
+        """The report files as bytes keyed by suffix ("pdf", "json", "html"), as :meth:`export` writes them."""
+        with tempfile.TemporaryDirectory(prefix="hipapp-report-") as tmp:
+            paths, trend = self.export(state, tmp)
+            return {Path(p).suffix.lstrip("."): Path(p).read_bytes() for p in paths.values()}, trend
+
+
+#: One history model per case (AppState): the Patient and Report steps share the typed key and its listing.
+_BY_STATE: "weakref.WeakKeyDictionary[Any, PatientHistory]" = weakref.WeakKeyDictionary()
+
+
+def history_of(state, db: str | None) -> PatientHistory:
+    """The :class:`PatientHistory` of ``state`` (one per state, made on first use), looking in ``db``."""
+    h = _BY_STATE.get(state)
+    if h is None:
+        h = _BY_STATE[state] = PatientHistory(db=db)
+        ref = weakref.ref(h)  # the state must not keep its history model alive (nor the other way round)
+
+        def new_patient(event):
+            # a typed key belongs to the patient it was typed for: a new hip scan of another patient drops it,
+            # so an export is never filed under the previous patient's key
+            model = ref()
+            if model is not None and not state.same_patient:
+                model.patient_key = ""
+
+        state.param.watch(new_patient, ["hip_image"])
+    elif db is not None:
+        h.db = db
+    return h
 
 
 def _hip_patient_id(state) -> str | None:

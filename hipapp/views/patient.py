@@ -13,7 +13,7 @@ import html
 import panel as pn
 import param
 
-from ..history import PatientHistory
+from ..history import history_of
 from ..state import IMAGE_KINDS, MAX_UPLOAD_BYTES, AppState, HipfracError, internal_error, refusal_text
 from ._common import NumberField, fmt, table_html
 
@@ -33,13 +33,13 @@ class PatientView(pn.viewable.Viewer):
         super().__init__(**params)
         s = self.state
         w = pn.widgets
-        self.history = PatientHistory(db=self.db)
+        self.history = history_of(s, self.db)
         self.patient_key = w.TextInput.from_param(self.history.param.patient_key,
                                                   name="Patient key in the case store (optional)", width=300,
                                                   placeholder="from the scan's Patient ID",
                                                   css_classes=["hipapp-patient-key"])
         self.visits = pn.pane.HTML(sizing_mode="stretch_width", css_classes=["hipapp-visits"])
-        self.history.param.watch(lambda e: self._refresh_visits(), ["patient_key"])
+        self.history.param.watch(lambda e: self._refresh_visits(), ["patient_key", "recorded", "db"])
         self.param.watch(self._on_db, ["db"])
         self.demo_button = w.Button(name="Load demo patient", button_type="primary", css_classes=["hipapp-demo"])
         self.demo_button.on_click(self._load_demo)
@@ -83,8 +83,7 @@ class PatientView(pn.viewable.Viewer):
         self._refresh()
 
     def _on_db(self, event):
-        self.history.db = event.new
-        self._refresh_visits()
+        self.history.db = event.new  # the history model re-lists (it is watched)
 
     # -- actions --------------------------------------------------------------
     def _fail(self, text):

@@ -3,8 +3,8 @@
 With a case store (``db``), writing the report to a folder also adds the
 assessment to the patient's record, and the report then has the trend over
 the patient's visits when more than one is stored
-(:meth:`hipapp.history.PatientHistory.export`).  Without one nothing is
-stored.  Downloads never add to the record.
+(:meth:`hipapp.history.PatientHistory.export`); so does a download (the
+same case is stored once).  Without one nothing is stored.
 """
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ from pathlib import Path
 import panel as pn
 import param
 
-from ..history import PatientHistory
+from ..history import history_of
 from ..state import AppState, HipfracError, internal_error, refusal_text
 from ._common import fmt, from_thread, message_pane, session_doc, table_html
 
@@ -35,10 +35,11 @@ class ReportView(pn.viewable.Viewer):
     def __init__(self, **params):
         super().__init__(**params)
         s = self.state
-        self.history = PatientHistory(db=self.db)
+        self.history = history_of(s, self.db)
         self.store_note = pn.pane.HTML("", css_classes=["hipapp-report-store"], sizing_mode="stretch_width",
                                        styles={"font-size": "0.9em"})
         self.param.watch(self._on_db, ["db"])
+        self.history.param.watch(lambda e: self._refresh_store_note(), ["db"])
         if not s.output_folder:
             s.output_folder = str(Path(os.environ.get("HIPAPP_OUTPUT", Path.home() / "hipfrac-reports")))
         self.identifiers = pn.widgets.Checkbox.from_param(
@@ -68,15 +69,14 @@ class ReportView(pn.viewable.Viewer):
         self._refresh()
 
     def _on_db(self, event):
-        self.history.db = event.new
-        self._refresh_store_note()
+        self.history.db = event.new  # the note follows (the history model is watched)
 
     def _refresh_store_note(self):
         self.store_note.visible = self.history.enabled
         self.store_note.object = (
-            "Writing the report to a folder also adds this assessment to the patient's record in the case store; "
-            "the report then shows the trend over the patient's visits when there is more than one. Downloads "
-            "are not added to the record." if self.history.enabled else "")
+            "Writing or downloading the report also adds this assessment to the patient's record in the case store "
+            "(once); the report then shows the trend over the patient's visits when there is more than one."
+            if self.history.enabled else "")
 
     def _on_ensemble(self, status):
         """From the ensemble's thread: the note in this session's document."""
@@ -137,9 +137,12 @@ class ReportView(pn.viewable.Viewer):
                 + "<b>Loads</b>" + table_html(loads))
 
     def _bytes(self):
-        key = (self.state.revision, self.state.include_identifiers)
+        key = (self.state.revision, self.state.include_identifiers, self.history.db, self.history.patient_key)
         if key != self._cache_key:
-            self._cache = self.state.report_bytes()
+            if self.history.enabled:
+                self._cache, _ = self.history.report_bytes(self.state)
+            else:
+                self._cache = self.state.report_bytes()
             self._cache_key = key
         return self._cache
 

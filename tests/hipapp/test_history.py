@@ -117,5 +117,44 @@ def test_the_patient_step_lists_two_earlier_visits(phantom, tmp_path):
     assert "2024-03-05" in text and "2025-01-10" in text and "2 visits of this patient stored" in text
     assert "g/cm²" in text and "None" not in text and PID not in text
     # without a store the step shows no history at all
-    plain = PatientView(state=s)
+    plain = PatientView(state=AppState())
     assert not plain.visits.visible and not plain.patient_key.visible
+
+
+def test_the_report_step_exports_into_the_record_and_the_patient_step_relists(phantom, tmp_path):
+    from hipapp.views.patient import PatientView
+    from hipapp.views.report import ReportView
+
+    db = str(tmp_path / "s.sqlite")
+    earlier = _patient(phantom, "20240305", 60.0)
+    PatientHistory(db=db).record(earlier, earlier.assessment())
+    s = _patient(phantom, "20261211")
+    s.output_folder = str(tmp_path / "out")
+    patient, report = PatientView(state=s, db=db), ReportView(state=s, db=db)
+    assert "1 visit of this patient stored" in patient.visits.object
+    assert report.store_note.visible and "patient's record" in report.store_note.object
+    s.recompute()
+    report._write()
+    assert report.result.alert_type == "success", report.result.object
+    assert "2 visits stored" in report.result.object
+    assert "2 visits of this patient stored" in patient.visits.object and "this case" in patient.visits.object
+    rep = json.loads((tmp_path / "out" / "report.json").read_text())
+    assert len(rep["trend"]["visits"]) == 2
+    # a download of the same case is the same visit: not stored again
+    data = report._bytes()
+    assert len(json.loads(data["json"])["trend"]["visits"]) == 2
+    assert "2 visits of this patient stored" in patient.visits.object
+
+
+def test_a_typed_key_is_dropped_for_a_new_patient(phantom):
+    from hipapp.history import history_of
+
+    s = _patient(phantom, "20261211")
+    h = history_of(s, None)
+    h.patient_key = "P-17"
+    s.same_patient = True
+    s.load_upload("hip", _scan(phantom, "20261212"), "again.dcm")
+    assert h.patient_key == "P-17"  # the same patient: kept
+    s.same_patient = False
+    s.load_upload("hip", _scan(phantom, "20261213"), "other.dcm")
+    assert h.patient_key == ""
