@@ -70,6 +70,12 @@ class PatientHistory(param.Parameterized):
     patient_key = param.String(default="", doc="A pseudonymous key the user typed (wins over the Patient ID).")
     recorded = param.Integer(default=0, doc="How many assessments this model added (views watch it to re-list).")
 
+    def __init__(self, **params):
+        super().__init__(**params)
+        # the Patient step re-lists on every change of the case (a drag too): the store is read again only
+        # when what the listing depends on changed (another process's writes show on the next such change)
+        self._memo: tuple[Any, list[dict]] | None = None
+
     @property
     def enabled(self) -> bool:
         """Whether there is a store at all."""
@@ -94,11 +100,16 @@ class PatientHistory(param.Parameterized):
             return HistoryListing(False, (), "No case store is open, so no earlier visits are shown.")
         if not state.has_patient and not (self.patient_key or "").strip():
             return HistoryListing(False, (), "Load a hip scan to see the patient's earlier visits.")
-        with Store(self.db) as store:
-            key = self.key_for(state, store)
-            if key is None:
-                return HistoryListing(False, (), NO_PATIENT_ID)
-            rows = visit_rows(store, key)
+        memo_key = (self.db, self._patient(state), self.recorded)
+        if self._memo is not None and self._memo[0] == memo_key:
+            rows = self._memo[1]
+        else:
+            with Store(self.db) as store:
+                key = self.key_for(state, store)
+                rows = None if key is None else visit_rows(store, key)
+            self._memo = (memo_key, rows)
+        if rows is None:
+            return HistoryListing(False, (), NO_PATIENT_ID)
         current = _case_hash(state)
         visits = tuple({"visit_date": r["visit_date"], "neck_abmd_g_cm2": r["neck_abmd_g_cm2"],
                         "t_score": r["t_score"],
