@@ -273,6 +273,12 @@ def run(args) -> int:
     if args.whole_body:
         load_cli_image(args.whole_body, scan_type="whole_body", spacing_mm=args.wb_spacing_mm,
                        role="whole-body image (--whole-body)", spacing_option="--wb-spacing-mm")
+    if args.db is not None and args.patient is None:
+        from hipfrac_core.cli.history import dicom_patient_id
+
+        if dicom_patient_id(args.hip) is None:  # refused before the minutes of computing, not after
+            raise InputError("--db needs --patient KEY: the hip image has no DICOM Patient ID to derive a "
+                             "pseudonymous key from")
     return assess_and_report(patient, options=options, corrections=corrections, out=out,
                              include_identifiers=bool(args.include_identifiers), as_json=args.json,
                              sensitivity=bool(args.sensitivity), db=args.db, patient_key=args.patient)

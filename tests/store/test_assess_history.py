@@ -104,3 +104,19 @@ def test_the_second_visits_report_has_the_trend_and_history_lists_every_number(t
     assert hipfrac(["history", "--patient-id", "DEMO-0001", "--db", str(db)]) == 0
     text = capsys.readouterr().out
     assert "T-score" in text and "impact force" in text and "2026-12-11" in text
+
+
+def test_db_without_a_key_for_an_image_without_patient_id_is_refused_before_any_work(tmp_path, capsys):
+    import numpy as np
+
+    from hipfrac_core.phantoms.hip import make_hip_phantom
+
+    hip = tmp_path / "hip.npy"
+    np.save(hip, make_hip_phantom(side="left", seed=3).image.pixels)
+    out = tmp_path / "r"
+    code = hipfrac(["assess", "--hip", str(hip), "--hip-spacing-mm", "0.5", "--sex", "female", "--height", "1.6",
+                    "--weight", "62", "--out", str(out), "--db", str(tmp_path / "s.sqlite")])
+    assert code == 2
+    err = capsys.readouterr().err
+    assert "--patient KEY" in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert not (out / "report.json").exists()
