@@ -32,7 +32,6 @@ outward normal is within 60 deg of the neck axis pointing into the head);
 from __future__ import annotations
 
 import numpy as np
-from skimage.draw import polygon2mask
 
 from hipfrac_core.femur.axes import section_chord
 
@@ -152,6 +151,52 @@ def load_surfaces(contour, *, head, p_axes, s_dir, lateral, neck_width_px, cut, 
 
 
 def polygon_pixels(shape, poly) -> np.ndarray:
-    """Boolean mask of pixels whose centres lie inside ``poly`` (x, y)."""
-    p = np.asarray(poly, float)
-    return polygon2mask(tuple(shape), p[:, ::-1])
+    """Boolean mask of pixels whose centres lie inside the closed polygon ``poly``.
+
+    Parameters
+    ----------
+    shape : (rows, cols)
+    poly : (N, 2) array
+        Vertices (x, y) in pixels; pixel (r, c) has its centre at (x=c, y=r).
+
+    Returns
+    -------
+    (rows, cols) bool array
+        Even-odd rule; centres exactly on an edge are inside (the convention
+        of ``skimage.draw.polygon2mask``, which this replaces: a scan-line
+        fill costs O(rows + edges) instead of O(pixels x edges) -- 2 ms
+        instead of 60 ms for a femur outline, on every drag in the GUI).
+
+    >>> polygon_pixels((4, 5), [(1, 1), (3, 1), (3, 2), (1, 2)]).astype(int)
+    array([[0, 0, 0, 0, 0],
+           [0, 1, 1, 1, 0],
+           [0, 1, 1, 1, 0],
+           [0, 0, 0, 0, 0]])
+    """
+    rows, cols = int(shape[0]), int(shape[1])
+    p = np.asarray(poly, float).reshape(-1, 2)
+    x0, y0 = p[:, 0], p[:, 1]
+    x1, y1 = np.roll(x0, -1), np.roll(y0, -1)
+    # each edge crosses the pixel rows r with min(y) <= r < max(y) (half-open: a vertex counts once)
+    lo = np.clip(np.ceil(np.minimum(y0, y1)), 0, rows).astype(np.int64)
+    hi = np.clip(np.ceil(np.maximum(y0, y1)), 0, rows).astype(np.int64)
+    n = hi - lo
+    keep = n > 0
+    e = np.repeat(np.flatnonzero(keep), n[keep])
+    r = np.repeat(lo[keep], n[keep]) + np.arange(len(e)) - np.repeat(np.cumsum(n[keep]) - n[keep], n[keep])
+    x = x0[e] + (r - y0[e]) * (x1[e] - x0[e]) / (y1[e] - y0[e])
+    # a crossing at x toggles inside/outside for every centre c >= x; the parity of the toggles is the mask
+    c = np.clip(np.ceil(x), 0, cols).astype(np.int64)
+    t = np.bincount(r * (cols + 1) + c, minlength=rows * (cols + 1)).reshape(rows, cols + 1)
+    inside = (np.cumsum(t[:, :cols], axis=1) % 2).astype(bool)
+    # closed polygon: centres exactly on an edge are inside
+    on = np.abs(x - np.round(x)) < 1e-9
+    xi = np.round(x[on]).astype(np.int64)
+    ok = (xi >= 0) & (xi < cols)
+    inside[r[on][ok], xi[ok]] = True
+    flat = (y0 == y1) & (y0 == np.round(y0)) & (y0 >= 0) & (y0 < rows)
+    for i in np.flatnonzero(flat):  # horizontal edges lying on a pixel row
+        a, b = int(np.ceil(min(x0[i], x1[i]) - 1e-9)), int(np.floor(max(x0[i], x1[i]) + 1e-9))
+        if b >= 0 and a < cols:
+            inside[int(y0[i]), max(a, 0):min(b, cols - 1) + 1] = True
+    return inside

@@ -46,6 +46,10 @@ computed before the failure.
 """
 from __future__ import annotations
 
+import copy
+import hashlib
+import threading
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
@@ -152,92 +156,85 @@ def _to_geometry(geo, spacing, shape, side) -> FemurGeometry:
                          warnings=tuple(geo["warnings"]), corrections=tuple(geo["corrections"]), **fields)
 
 
+@dataclass(frozen=True)
+class _Prefix:
+    """What :func:`_prefix` hands to the later steps (arrays read-only: they may be shared by a cache)."""
+
+    sm: np.ndarray
+    T: float
+    bone: np.ndarray
+    femur0: np.ndarray
+    s0: np.ndarray
+    lateral: np.ndarray
+    cut: tuple
+    auto_head: tuple | None
+    method: str
+
+
+#: Prefixes kept (by image content): a head-circle drag in the GUI re-runs only the steps after the head.
+_PREFIX_CACHE: OrderedDict = OrderedDict()
+_PREFIX_CACHE_SIZE = 4
+#: Larger images are not cached (four of them would hold too much memory).
+_PREFIX_CACHE_MAX_PIXELS = 4_000_000
+_PREFIX_LOCK = threading.Lock()
+
+
+def _digest(a) -> str | None:
+    if a is None:
+        return None
+    a = np.ascontiguousarray(a)
+    return f"{a.dtype.str}{a.shape}" + hashlib.sha256(a.tobytes()).hexdigest()
+
+
+def _cached_prefix(px, h, side, user_contour, opt, geo) -> _Prefix:
+    """:func:`_prefix`, from a small cache keyed by the *content* of its inputs.
+
+    The key is the SHA-256 of the pixels (and of a manual contour and the
+    overlay mask) with the spacing, side and options, so a result can only
+    be reused for the very same inputs -- never for another case.  Failures
+    are not cached; the fields :func:`_prefix` writes into ``geo`` are
+    stored with it and copied back on a hit.
+    """
+    if px.size > _PREFIX_CACHE_MAX_PIXELS:
+        return _prefix(px, h, side, user_contour, opt, geo)
+    key = (_digest(px), float(h), side, opt, _digest(None if user_contour is None else np.asarray(user_contour, float)),
+           _digest(geo.get("_overlay")))
+    with _PREFIX_LOCK:
+        hit = _PREFIX_CACHE.get(key)
+        if hit is not None:
+            _PREFIX_CACHE.move_to_end(key)
+    if hit is None:
+        part = _Geo(corrections=[], _overlay=geo.get("_overlay"))  # the overlay is an input of the threshold
+        try:
+            pre = _prefix(px, h, side, user_contour, opt, part)
+        finally:  # on a failure too: a failed result keeps what was computed before it
+            del part["_overlay"]
+            _merge(geo, part)
+        for arr in (pre.sm, pre.bone, pre.femur0):
+            arr.flags.writeable = False  # shared by later calls: a step that wrote into one would be a bug
+        with _PREFIX_LOCK:
+            _PREFIX_CACHE[key] = (pre, copy.deepcopy(dict(part)))
+            while len(_PREFIX_CACHE) > _PREFIX_CACHE_SIZE:
+                _PREFIX_CACHE.popitem(last=False)
+        return pre
+    pre, part = hit
+    _merge(geo, copy.deepcopy(part))
+    return pre
+
+
+def _merge(geo, part) -> None:
+    for k, v in part.items():
+        if k == "corrections":
+            geo["corrections"].extend(v)
+        else:
+            geo[k] = v
+
+
 def _run(px, h, side, head_circle, neck_region, user_contour, opt, geo):
     rows, cols = px.shape
-    geo["_step"] = "threshold"
-    sm = ct.smooth_image(px, h, opt.smooth_mm)
-    overlay = geo.get("_overlay")
-    # the threshold from measured pixels only: inpainted overlay is smooth interpolation, and a legend
-    # or a box filled in would shift the histogram (and every edge with it)
-    measured = sm if overlay is None or not overlay.any() else sm[~overlay]
-    T = ct.bone_threshold(measured, opt.threshold_fraction)
-    if T is None:
-        raise Failure("threshold", "the image is blank (constant intensity); expected a hip DXA scan "
-                                   "with bone brighter than soft tissue")
-    bone = sm > T
-    bone = ndimage.binary_opening(bone, iterations=1)
-    frac = bone.mean()
-    if frac < 0.01 or frac > 0.9:
-        raise Failure("threshold", f"{100 * frac:.1f} % of the image is above the bone threshold; "
-                                   "expected a hip scan with bone on a darker background")
-    geo["_step"] = "femur"
-    if user_contour is not None:
-        uc = np.asarray(user_contour, float)
-        if uc.ndim != 2 or uc.shape[1] != 2 or len(uc) < 8:
-            raise Failure("contour", f"a manual contour must be an (N >= 8, 2) array of (x, y) pixels, "
-                                     f"got shape {uc.shape}")
-        from hipfrac_core.femur.rois import polygon_pixels
-
-        femur0 = _reach_bottom(polygon_pixels(px.shape, uc), uc, bone, h)
-        bone = bone | femur0
-        contact = np.flatnonzero(femur0[-1])
-        geo["corrections"].append(Correction("contour", uc.tolist(), None))
-    else:
-        femur0, contact = ct.femur_component(bone, int(10.0 / h))
-    if femur0 is None or len(contact) < 10.0 / h:
-        raise Failure("femur", "no bone reaches the bottom (distal) image border over 10 mm; expected "
-                               "the femoral shaft to leave the image at the bottom")
-    # the shaft near the border: row midpoints give its direction, run lengths its width
-    band_h = int(40.0 / h)
-    lab, _ = ndimage.label(femur0[rows - band_h:])
-    band = lab == np.bincount(lab[-1][lab[-1] > 0]).argmax()
-    mids, widths, ys = [], [], []
-    for k in range(band_h - 1, -1, -1):
-        xs = np.flatnonzero(band[k])
-        if len(xs) == 0:
-            break
-        wk = xs[-1] - xs[0] + 1
-        if widths and wk > 1.25 * np.median(widths[:5]):
-            break  # the lesser trochanter or the metaphysis begins
-        mids.append(0.5 * (xs[0] + xs[-1]))
-        widths.append(wk)
-        ys.append(rows - band_h + k)
-    if len(ys) < 5.0 / h:
-        raise Failure("femur", "the bone at the bottom border is not a straight shaft; expected the "
-                               "femoral shaft to leave the image at the bottom")
-    slope = np.polyfit(ys, mids, 1)[0]
-    s0 = np.array([slope, 1.0]) / np.hypot(slope, 1.0)
-    l0 = np.array([-s0[1], s0[0]])
-    cen = np.array([np.mean(mids), np.mean(ys)])
-    width0 = float(np.median(widths)) * s0[1]
-    band_h = int(np.ptp(ys))
-    if width0 * h > 60.0:
-        raise Failure("femur", f"the bone at the bottom border is {width0 * h:.0f} mm wide; expected a "
-                               "femoral shaft of 20-45 mm")
-    geo["_step"] = "side"
-    fy, fx = np.nonzero(femur0)
-    fp = np.column_stack([fx, fy]).astype(float)
-    off = (fp - cen) @ l0
-    above = (fp - cen) @ s0 < -band_h / 2
-    far = above & (np.abs(off) > 0.6 * width0 + 5.0 / h)
-    if far.sum() < 200.0 / h**2:
-        raise Failure("head", "no bone extends medially from the shaft; expected the femoral neck and head")
-    medial = l0 * np.sign(off[far].sum())
-    inferred = "left" if medial[0] < 0 else "right"
-    geo["side"] = side or inferred
-    if side is not None and side != inferred:
-        where = "left" if inferred == "left" else "right"
-        raise Failure("side", f"the image shows a {inferred} hip (femoral head on the image {where}), "
-                              f"but side={side!r} was given; pass side={inferred!r} or side=None")
-    lateral = -medial
-    geo["lateral_direction"] = (float(lateral[0]), float(lateral[1]))
-    # the distal cut: perpendicular to the shaft, wholly inside the image
-    b0 = np.array([contact.mean(), rows - 1.0])
-    half = width0 / 2 + 2.0 / h
-    delta = (half * abs(l0[1]) + 1.5 / h + 1.0) / max(s0[1], 0.5)
-    cut = (b0 - delta * s0, s0)
-    geo["_step"] = "head"
-    auto_head, method = _auto_head(sm, T, bone, femur0, cen, s0, medial, lateral, h, opt, geo)
+    pre = _cached_prefix(px, h, side, user_contour, opt, geo)
+    sm, T, bone, femur0, s0, lateral, cut = pre.sm, pre.T, pre.bone, pre.femur0, pre.s0, pre.lateral, pre.cut
+    auto_head, method = pre.auto_head, pre.method
     if head_circle is not None:
         hc = [float(v) for v in np.ravel(head_circle)]
         if len(hc) != 3 or not all(np.isfinite(hc)) or hc[2] <= 0:
@@ -403,3 +400,99 @@ def _auto_head(sm, T, bone, femur0, cen, s0, medial, lateral, h, opt, geo):
     if fit is None:
         return None, f"femoral head not found ({why}; least-squares edge fit failed)"
     return fit, f"least-squares head-edge fit (fallback: {why})"
+
+
+def _prefix(px, h, side, user_contour, opt, geo):
+    """The steps before the head circle (threshold, femur, side, distal cut) and the automatic head.
+
+    They depend on the image, the side, a manual contour and the options only -- not on a manual head
+    circle or neck region -- so :func:`_cached_prefix` can keep them while a user drags the head circle.
+    Writes its fields into ``geo``; returns the arrays and values the later steps need.
+    """
+    rows, cols = px.shape
+    geo["_step"] = "threshold"
+    sm = ct.smooth_image(px, h, opt.smooth_mm)
+    overlay = geo.get("_overlay")
+    # the threshold from measured pixels only: inpainted overlay is smooth interpolation, and a legend
+    # or a box filled in would shift the histogram (and every edge with it)
+    measured = sm if overlay is None or not overlay.any() else sm[~overlay]
+    T = ct.bone_threshold(measured, opt.threshold_fraction)
+    if T is None:
+        raise Failure("threshold", "the image is blank (constant intensity); expected a hip DXA scan "
+                                   "with bone brighter than soft tissue")
+    bone = sm > T
+    bone = ndimage.binary_opening(bone, iterations=1)
+    frac = bone.mean()
+    if frac < 0.01 or frac > 0.9:
+        raise Failure("threshold", f"{100 * frac:.1f} % of the image is above the bone threshold; "
+                                   "expected a hip scan with bone on a darker background")
+    geo["_step"] = "femur"
+    if user_contour is not None:
+        uc = np.asarray(user_contour, float)
+        if uc.ndim != 2 or uc.shape[1] != 2 or len(uc) < 8:
+            raise Failure("contour", f"a manual contour must be an (N >= 8, 2) array of (x, y) pixels, "
+                                     f"got shape {uc.shape}")
+        from hipfrac_core.femur.rois import polygon_pixels
+
+        femur0 = _reach_bottom(polygon_pixels(px.shape, uc), uc, bone, h)
+        bone = bone | femur0
+        contact = np.flatnonzero(femur0[-1])
+        geo["corrections"].append(Correction("contour", uc.tolist(), None))
+    else:
+        femur0, contact = ct.femur_component(bone, int(10.0 / h))
+    if femur0 is None or len(contact) < 10.0 / h:
+        raise Failure("femur", "no bone reaches the bottom (distal) image border over 10 mm; expected "
+                               "the femoral shaft to leave the image at the bottom")
+    # the shaft near the border: row midpoints give its direction, run lengths its width
+    band_h = int(40.0 / h)
+    lab, _ = ndimage.label(femur0[rows - band_h:])
+    band = lab == np.bincount(lab[-1][lab[-1] > 0]).argmax()
+    mids, widths, ys = [], [], []
+    for k in range(band_h - 1, -1, -1):
+        xs = np.flatnonzero(band[k])
+        if len(xs) == 0:
+            break
+        wk = xs[-1] - xs[0] + 1
+        if widths and wk > 1.25 * np.median(widths[:5]):
+            break  # the lesser trochanter or the metaphysis begins
+        mids.append(0.5 * (xs[0] + xs[-1]))
+        widths.append(wk)
+        ys.append(rows - band_h + k)
+    if len(ys) < 5.0 / h:
+        raise Failure("femur", "the bone at the bottom border is not a straight shaft; expected the "
+                               "femoral shaft to leave the image at the bottom")
+    slope = np.polyfit(ys, mids, 1)[0]
+    s0 = np.array([slope, 1.0]) / np.hypot(slope, 1.0)
+    l0 = np.array([-s0[1], s0[0]])
+    cen = np.array([np.mean(mids), np.mean(ys)])
+    width0 = float(np.median(widths)) * s0[1]
+    band_h = int(np.ptp(ys))
+    if width0 * h > 60.0:
+        raise Failure("femur", f"the bone at the bottom border is {width0 * h:.0f} mm wide; expected a "
+                               "femoral shaft of 20-45 mm")
+    geo["_step"] = "side"
+    fy, fx = np.nonzero(femur0)
+    fp = np.column_stack([fx, fy]).astype(float)
+    off = (fp - cen) @ l0
+    above = (fp - cen) @ s0 < -band_h / 2
+    far = above & (np.abs(off) > 0.6 * width0 + 5.0 / h)
+    if far.sum() < 200.0 / h**2:
+        raise Failure("head", "no bone extends medially from the shaft; expected the femoral neck and head")
+    medial = l0 * np.sign(off[far].sum())
+    inferred = "left" if medial[0] < 0 else "right"
+    geo["side"] = side or inferred
+    if side is not None and side != inferred:
+        where = "left" if inferred == "left" else "right"
+        raise Failure("side", f"the image shows a {inferred} hip (femoral head on the image {where}), "
+                              f"but side={side!r} was given; pass side={inferred!r} or side=None")
+    lateral = -medial
+    geo["lateral_direction"] = (float(lateral[0]), float(lateral[1]))
+    # the distal cut: perpendicular to the shaft, wholly inside the image
+    b0 = np.array([contact.mean(), rows - 1.0])
+    half = width0 / 2 + 2.0 / h
+    delta = (half * abs(l0[1]) + 1.5 / h + 1.0) / max(s0[1], 0.5)
+    cut = (b0 - delta * s0, s0)
+    geo["_step"] = "head"
+    auto_head, method = _auto_head(sm, T, bone, femur0, cen, s0, medial, lateral, h, opt, geo)
+    return _Prefix(sm=sm, T=T, bone=bone, femur0=femur0, s0=s0, lateral=lateral, cut=cut,
+                   auto_head=auto_head, method=method)
