@@ -356,7 +356,7 @@ def player_html(scene: "FallScene") -> str:
       slider.max = a.duration; slider.value = tau; P.time = tau;
       const t = simTime(tau);
       label.textContent = "t = " + t.toFixed(3) + " s" + (C.tImpact === null ? " (no impact)" :
-        (tau >= C.tauImpact - 1e-9 ? "  impact at " + C.tImpact.toFixed(3) + " s (red disc)" : "  impact at " + C.tImpact.toFixed(3) + " s"));
+        (tau >= C.tauImpact - 1e-9 ? " \u00b7 impact at " + C.tImpact.toFixed(3) + " s (red disc)" : " \u00b7 impact at " + C.tImpact.toFixed(3) + " s"));
     }
     requestAnimationFrame(tick);
   }

@@ -170,7 +170,7 @@ def test_notebooks_exist():
     names = {p.stem for p in NOTEBOOKS}
     assert names == {
         "01_body_from_dxa", "02_fall_dynamics", "03_impact_model",
-        "04_femur_segmentation", "05_fe_and_fri", "06_cohort_study", "07_fall_ensemble",
+        "04_femur_segmentation", "05_fe_and_fri", "06_cohort_study", "07_fall_ensemble", "08_segmentation_qa",
     }
 
 

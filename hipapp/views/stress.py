@@ -123,7 +123,8 @@ def heatmap_overlay(fe, *, frame_width=460, name=HEATMAP_NAME, edges=True, annot
     if not all(np.isfinite(v) for v in (*xs, *ys)) or xs[1] <= xs[0] or ys[1] <= ys[0]:
         xs, ys = (0.0, 1.0), (0.0, 1.0)
     pad = 0.3 * max(xs[1] - xs[0], ys[1] - ys[0]) if annotate and fe is not None else 0.0  # room for the arrows
-    xs, ys = (xs[0] - pad, xs[1] + pad), (ys[0] - pad / 4, ys[1] + pad / 4)
+    # y is inverted: ys[1] is the bottom, where the shaft's support label sits below the distal cut
+    xs, ys = (xs[0] - pad, xs[1] + pad), (ys[0] - pad / 4, ys[1] + pad / 2)
     frame_height = int(round(frame_width * (ys[1] - ys[0]) / (xs[1] - xs[0])))
     layers = [
         img.opts(cmap="turbo", colorbar=True, invert_yaxis=True, frame_width=frame_width, frame_height=frame_height,

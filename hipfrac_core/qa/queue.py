@@ -146,8 +146,9 @@ def queue_manifest(manifest, store, *, workers: int = 2, processes: bool = True,
     from hipfrac_core.cohort.manifest import read_manifest
 
     rows = read_manifest(manifest) if isinstance(manifest, (str, Path)) else list(manifest)
-    # scan paths are stored relative to the store's image root, else to the manifest's folder (never absolute)
-    root = store.image_root or (Path(manifest).resolve().parent if isinstance(manifest, (str, Path)) else None)
+    # a path can hold a patient's name: scan paths are stored only relative to an image root the user
+    # gave the store (an opt-in), never absolute and never by default
+    root = store.image_root
     todo, skipped, refused = [], [], []
     for row in rows:
         key = store.patient_key(row.patient_id)
