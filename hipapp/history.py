@@ -152,12 +152,18 @@ class PatientHistory(param.Parameterized):
             self.recorded += 1
         return Trend.from_history(rows, current_case_hash=assessment.case_hash)
 
-    def export(self, state, out_dir: str | None = None) -> tuple[dict[str, Path], Trend]:
+    def can_record(self, state) -> bool:
+        """Whether an export would be filed: a store, and a key or a Patient ID to file it under."""
+        return self.enabled and self._patient(state) != (None, None)
+
+    def export(self, state, out_dir: str | None = None) -> tuple[dict[str, Path], Trend | None]:
         """Write the report of the loaded case into ``out_dir`` (default: ``state.output_folder``), after
         adding the assessment to the patient's record; the report has the trend with more than one visit.
 
         The same steps as :meth:`hipapp.state.AppState.export_report`, with the record and the trend
-        between the assessment and the writing.
+        between the assessment and the writing.  The trend is None when nothing was filed (see
+        :meth:`can_record`; an incomplete assessment is not filed either): the report is written all
+        the same, without a trend.
         """
         folder = out_dir if out_dir is not None else state.output_folder
         if not folder:
@@ -170,13 +176,13 @@ class PatientHistory(param.Parameterized):
             # AppState has no public call for this yet; export_report makes the same one
             state._reread_with_identifiers()
         a = state.assessment()
-        trend = self.record(state, a)
+        trend = self.record(state, a) if a and self.can_record(state) else None
         ensemble = state.ensemble_record(a) if state.include_ensemble and a else None
         paths = write_report(a, folder_p, include_identifiers=state.include_identifiers, ensemble=ensemble,
                              trend=trend)
         return {k: Path(v) for k, v in dict(paths).items()}, trend
 
-    def report_bytes(self, state) -> tuple[dict[str, bytes], Trend]:
+    def report_bytes(self, state) -> tuple[dict[str, bytes], Trend | None]:
         """The report files as bytes keyed by suffix ("pdf", "json", "html"), as :meth:`export` writes them."""
         with tempfile.TemporaryDirectory(prefix="hipapp-report-") as tmp:
             paths, trend = self.export(state, tmp)

@@ -180,7 +180,12 @@ class ReportView(pn.viewable.Viewer):
             return
         listing = "<br>".join(html.escape(str(p)) for p in paths.values())
         stored = ""
-        if trend is not None:
+        if self.history.enabled and trend is None:
+            stored = ("<br>Not added to the patient's record: "
+                      + ("the assessment is incomplete." if self.history.can_record(self.state) else
+                         "the hip scan has no DICOM Patient ID; type the patient's key on the Patient step to "
+                         "keep a history."))
+        elif trend is not None:
             n = len(trend.visits)
             stored = ("<br>Added to the patient's record in the case store: "
                       + (f"{n} visits stored, the report shows the trend over them." if trend.shown

@@ -1,4 +1,4 @@
-"""The PDF report (reportlab, A4, two pages), returned as bytes.
+"""The PDF report (reportlab, A4, two pages; more with a trend or an ensemble), returned as bytes.
 
 Page 1: patient, hip image with contour/head circle/axes/ROIs, von Mises
 heatmap, the FRI table per region and load case, what FRI > 1 means, bone

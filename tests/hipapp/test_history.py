@@ -50,13 +50,18 @@ def test_without_a_store_nothing_is_looked_up_or_written(phantom):
 def test_a_scan_without_a_patient_id_has_no_history(phantom, tmp_path):
     h = PatientHistory(db=str(tmp_path / "s.sqlite"))
     s = AppState()
-    s.param.update(hip_image=phantom.image)  # a phantom image: no DICOM header at all
+    s.load_upload("hip", io.png_bytes(phantom.image), "hip.png")  # a PNG export: no DICOM header at all
     listing = h.visits_for(s)
     assert not listing.known and listing.note == NO_PATIENT_ID
     assert "None" not in listing.note and "patient_id" not in listing.note
+    assert not h.can_record(s)
+    s.param.update(sex="female", height_m=1.6, mass_kg=62.0)
+    paths, trend = h.export(s, str(tmp_path / "r"))  # the report is written, nothing is filed
+    assert trend is None and "trend" not in json.loads(paths["json"].read_text())
     h.patient_key = "P-17"  # a key the user typed
     listing = h.visits_for(s)
     assert listing.known and listing.visits == () and "No earlier visits" in listing.note
+    assert h.can_record(s)
 
 
 def test_two_exports_make_a_history_and_the_second_report_has_the_trend(phantom, tmp_path):
