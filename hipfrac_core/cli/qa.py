@@ -89,6 +89,9 @@ def register(sub) -> None:
     q.add_argument("--workers", type=int, default=2, metavar="N",
                    help="LocalCluster worker processes for the manifest's scans (0 = in-process); default 2")
     q.add_argument("--threads", action="store_true", help="LocalCluster workers as threads instead of processes")
+    q.add_argument("--image-root", default=None, metavar="DIR",
+                   help="store each scan's path relative to DIR (so reviews can find the images later); "
+                        "default: no path is stored (a file name can hold a patient's name)")
     q.add_argument("--status", default="open", help="open (default), accepted, corrected, rejected or all")
     q.add_argument("--limit", type=int, default=20)
     _db_option(q)
@@ -190,7 +193,7 @@ def run_queue(args: argparse.Namespace) -> int:
     if args.workers < 0:
         raise InputError(f"--workers must be >= 0 (0 = in-process), got {args.workers}")
     run = None
-    with _store(args) as store:
+    with _store(args, image_root=args.image_root) as store:
         if args.manifest is not None:
             from hipfrac_core.qa.queue import queue_manifest
 
