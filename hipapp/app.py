@@ -7,6 +7,10 @@ Three ways to run it:
   ``--no-demo`` to start empty);
 * ``panel serve hipapp/serve.py``;
 * in Jupyter: ``import hipapp; hipapp.App()`` as the last line of a cell.
+
+The review mode (issue 14), ``hipapp --qa MANIFEST_OR_DB --db DB --reviewer
+NAME``, serves :class:`hipapp.views.QAView` instead: a manifest (``.csv``) is
+first segmented, flagged and queued into ``--db``; a store is opened as is.
 """
 from __future__ import annotations
 
@@ -20,12 +24,17 @@ import types
 
 import panel as pn
 import param
+from sqlalchemy.exc import SQLAlchemyError
+
+from hipfrac_core.errors import HipfracError, InputError
 
 from .offline import serve_locally
-from .state import MAX_UPLOAD_BYTES, STEPS, AppState, internal_error, start_ensemble_process
-from .views import AnimationView, ContourView, FallView, PatientView, ReportView, StressView
+from .qa_state import ReviewSession, store_label
+from .state import MAX_UPLOAD_BYTES, STEPS, AppState, internal_error, refusal_text, start_ensemble_process
+from .views import AnimationView, ContourView, FallView, PatientView, QAView, ReportView, StressView
 
-__all__ = ["App", "create_app", "main", "is_loopback", "address_warning", "warm_up"]
+__all__ = ["App", "create_app", "create_qa_app", "open_review_store", "main", "is_loopback", "address_warning",
+           "warm_up"]
 
 TITLES = {
     "patient": "1 Patient",
@@ -58,10 +67,13 @@ class App(pn.viewable.Viewer):
         The model (a fresh one by default).
     demo : bool
         Load the bundled demo patient when first shown (default True).
+    db : str, optional
+        The case store (a SQLite path or a PostgreSQL URL) given with ``--db``, or None.
     """
 
     state = param.ClassSelector(class_=AppState)
     demo = param.Boolean(default=True)
+    db = param.String(default=None, allow_None=True, doc="The case store (--db), or None.")
 
     def __init__(self, **params):
         if params.get("state") is None:
@@ -131,12 +143,102 @@ class App(pn.viewable.Viewer):
         return layout
 
 
-def create_app(*, demo: bool = True) -> App:
+def create_app(*, demo: bool = True, db: str | None = None) -> App:
     """A new App for one browser session (the demo patient loads after the first paint)."""
-    app = App(demo=demo)
+    app = App(demo=demo, db=None if db is None else str(db))
     if pn.state.curdoc is not None:
         app.schedule_demo()
     return app
+
+
+def create_qa_app(store, *, reviewer: str, store_name: str, image_root: str, patient_data: dict | None = None,
+                  scan_files: dict | None = None) -> QAView:
+    """A new review page for one browser session (its own place in the shared store's queue)."""
+    _ensure_extension()
+    session = ReviewSession(store, reviewer=reviewer, store_name=store_name, image_root=str(image_root),
+                            patient_data=patient_data, scan_files=scan_files)
+    return QAView(session=session)
+
+
+def _patient_data(row) -> dict:
+    """A manifest row's patient data as AppState inputs (the Contour step's FRI preview is then that patient's)."""
+    d = {"sex": row.sex, "height_m": float(row.height_m), "mass_kg": float(row.mass_kg)}
+    if row.age_years is not None:
+        d["age_years"] = float(row.age_years)
+    if row.stt_m is not None:
+        d["stt_mm"] = float(row.stt_m) * 1e3
+    if row.neck_abmd_g_cm2 is not None:
+        d["neck_abmd_g_cm2"] = float(row.neck_abmd_g_cm2)
+    return d
+
+
+def open_review_store(qa: str, *, db: str | None, image_root: str | None = None, workers: int = 0,
+                      say=None):
+    """The store, its label, the image root, the manifest's patient data and scan files for ``--qa``.
+
+    ``qa`` is a manifest (``.csv``: its scans are queued into ``db`` first,
+    default ``./hipfrac.sqlite``; ``say`` gets the progress lines) or a store
+    (a SQLite file that must exist, or a PostgreSQL URL).  Raises
+    HipfracError / OSError for bad input, in words.
+    """
+    from pathlib import Path
+
+    from hipfrac_core.store import Store
+
+    say = say or (lambda line: None)
+    text = str(qa)
+    is_manifest = text.lower().endswith(".csv")
+    if is_manifest:
+        manifest = Path(text)
+        if not manifest.is_file():
+            raise InputError(f"the manifest {text!r} does not exist")
+        target = db or "./hipfrac.sqlite"
+    else:
+        if db is not None and str(db) != text:
+            raise InputError(f"--qa names the store {text!r} and --db another ({str(db)!r}); give the store once")
+        target = text
+        if "://" not in target and not Path(target).is_file():
+            raise InputError(f"the store {target!r} does not exist; give a manifest (.csv) to queue scans into "
+                             "a new one")
+    label = store_label(target)
+    try:
+        store = Store(target)
+    except SQLAlchemyError as exc:  # not a database, a server that refuses ...: one line
+        raise InputError(f"cannot open the store {label!r}: {_sql_words(exc)}") from None
+    try:
+        patient_data, scan_files = {}, {}
+        if is_manifest:
+            from hipfrac_core.cohort.manifest import read_manifest
+            from hipfrac_core.qa.queue import file_sha256, queue_manifest
+
+            rows = read_manifest(manifest)
+            say(f"hipapp: queueing the hip scans of {len(rows)} patient(s) from {manifest.name} into {label} "
+                "(segmenting and flagging the new ones) ...")
+            run = queue_manifest(manifest, store, workers=workers, progress=say)  # paths kept relative to its folder
+            say(f"hipapp: queued {len(run.added)} scan(s), {len(run.skipped)} already in the store, "
+                f"{len(run.refused)} refused")
+            patient_data = {store.patient_key(r.patient_id): _patient_data(r) for r in rows}
+            # the review finds each scan by the manifest (the store keeps no path unless asked to)
+            for r in rows:
+                try:
+                    scan_files[(store.patient_key(r.patient_id), file_sha256(r.hip))] = r.hip
+                except OSError:  # refused above, in its own line
+                    continue
+            root = image_root or str(manifest.resolve().parent)
+        else:
+            sqlite = "://" not in target
+            root = image_root or (str(Path(target).resolve().parent) if sqlite else ".")
+        if not Path(root).is_dir():
+            raise InputError(f"the image root {str(root)!r} is not a folder")
+    except BaseException:  # whatever stops the setup: the store's connections are released, then re-raised
+        store.close()
+        raise
+    return store, label, root, patient_data, scan_files
+
+
+def _sql_words(exc) -> str:
+    orig = getattr(exc, "orig", None)
+    return str(orig if orig is not None else exc).splitlines()[0]
 
 
 def warm_up(*, demo: bool = True) -> float:
@@ -207,11 +309,61 @@ def _parser():
     p.add_argument("--no-demo", dest="demo", action="store_false", help="start without a patient")
     p.add_argument("--no-warmup", dest="warmup", action="store_false", default=True,
                    help="skip computing the demo patient and rendering the views once before serving")
+    p.add_argument("--db", default=None, metavar="PATH|URL",
+                   help="the case store: a SQLite file or a postgresql:// URL (with --qa: default ./hipfrac.sqlite)")
+    q = p.add_argument_group("review mode (issue 14)")
+    q.add_argument("--qa", default=None, metavar="MANIFEST_OR_DB",
+                   help="review segmentations: a manifest (.csv, queued into --db first) or a store")
+    q.add_argument("--reviewer", default=None, metavar="NAME", help="your name, recorded with every decision "
+                   "(required with --qa)")
+    q.add_argument("--image-root", default=None, metavar="DIR",
+                   help="folder the queued scan paths are relative to (default: the manifest's folder, else the "
+                   "store file's folder)")
+    q.add_argument("--workers", type=int, default=0, metavar="N",
+                   help="with a manifest: segment on N Dask worker processes (default 0: in this process)")
     return p
+
+
+def _single_patient_pages(args):
+    """The page factory of the single-patient app (a plain function: Panel serves functions, not partials)."""
+
+    def pages():
+        return create_app(demo=args.demo, db=args.db)
+
+    return pages
+
+
+def _qa_pages(args):
+    """The review page factory of ``--qa`` (the store opened, a manifest queued), or an exit code."""
+    if args.reviewer is None or not args.reviewer.strip():
+        print("hipapp: --qa needs --reviewer NAME (the name recorded with every decision)", file=sys.stderr)
+        return 2
+    if args.workers < 0:
+        print(f"hipapp: --workers must be 0 or more, got {args.workers}", file=sys.stderr)
+        return 2
+    try:
+        store, label, root, patients, files = open_review_store(
+            args.qa, db=args.db, image_root=args.image_root, workers=args.workers,
+            say=lambda line: print(line, file=sys.stderr, flush=True))
+    except (HipfracError, OSError) as exc:
+        print(f"hipapp: {refusal_text(exc)}", file=sys.stderr)
+        return 2
+    reviewer = args.reviewer.strip()
+    return lambda: create_qa_app(store, reviewer=reviewer, store_name=label, image_root=root,
+                                 patient_data=patients, scan_files=files)
 
 
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
+    if args.qa is None and (args.reviewer is not None or args.image_root is not None):
+        print("hipapp: --reviewer and --image-root belong to the review mode: add --qa MANIFEST_OR_DB",
+              file=sys.stderr)
+        return 2
+    pages = None
+    if args.qa is not None:
+        pages = _qa_pages(args)
+        if isinstance(pages, int):
+            return pages
     warning = address_warning(args.address)
     if warning:
         print(warning, file=sys.stderr)
@@ -221,19 +373,21 @@ def main(argv=None) -> int:
             sk.bind((args.address, 0))
             port = sk.getsockname()[1]
     serve_locally()  # every stylesheet from this server, in every interaction
-    if args.warmup:
+    if args.warmup and pages is None:
         warm_up(demo=args.demo)
+    if pages is None:
+        pages = _single_patient_pages(args)
     origins = [f"{args.address}:{port}", f"localhost:{port}", f"127.0.0.1:{port}"]
     # SIGTERM -> normal exit, so atexit stops the meshcat server subprocess too
     signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(0))
     print(f"hipapp: serving on http://{args.address}:{port}/ (Ctrl+C to stop)", file=sys.stderr, flush=True)
     pn.serve(
-        {"/": lambda: create_app(demo=args.demo)},
+        {"/": pages},
         port=port,
         address=args.address,
         show=not args.no_browser,
         websocket_origin=origins,
-        title="hipfrac",
+        title="hipfrac review" if args.qa is not None else "hipfrac",
         # uploads arrive base64-encoded over the websocket: cap the message size
         websocket_max_message_size=int(MAX_UPLOAD_BYTES * 1.4) + 2**20,
         threaded=False,

@@ -122,15 +122,18 @@ class ReviewSession(param.Parameterized):
     revision = param.Integer(default=0, doc="Incremented after every change (views watch it).")
     state = param.ClassSelector(class_=AppState, doc="The current item's hip image and corrections.")
 
-    def __init__(self, store: Store, **params):
+    def __init__(self, store: Store, *, patient_data: dict[str, dict[str, Any]] | None = None,
+                 scan_files: dict[tuple[str, str], str] | None = None, **params):
         if params.get("state") is None:
             params["state"] = AppState()
         super().__init__(**params)
         if not self.reviewer.strip():
-            raise InputError("the review mode needs the reviewer's name (--reviewer NAME)")
+            raise InputError("the review mode needs the reviewer's name")
         self.store = store
         #: patient key -> AppState patient data (sex, height ...) from a manifest, for the FRI preview
-        self.patient_data: dict[str, dict[str, Any]] = {}
+        self.patient_data: dict[str, dict[str, Any]] = dict(patient_data or {})
+        #: (patient key, image SHA-256) -> the scan's file, from a manifest (the store need not keep paths)
+        self.scan_files: dict[tuple[str, str], str] = dict(scan_files or {})
         #: this session's decisions, newest last: the saved ReviewItem of each (undo pops them)
         self._done: list[ReviewItem] = []
         self._images: dict[int, Any] = {}
@@ -291,11 +294,16 @@ class ReviewSession(param.Parameterized):
 
     # -- images -----------------------------------------------------------------------
     def scan_path(self, item: ReviewItem) -> Path:
+        """The item's scan file: the manifest's (by patient key and image hash), else the store's relative path
+        under the image root."""
         scan = self.store.scan(item.scan_id)
+        known = self.scan_files.get((scan["patient_key"], scan["image_sha256"]))
+        if known is not None:
+            return Path(known)
         rel = scan.get("relative_path")
         if not rel:
-            raise InputError(f"the store has no path for the scan of review item {item.id}; it was queued "
-                             "without one")
+            raise InputError(f"the store has no path for the scan of review item {item.id} (it was queued without "
+                             "one); start the review from the manifest the scan is in")
         root = Path(self.image_root or ".")
         path = root / rel
         if not path.is_file():

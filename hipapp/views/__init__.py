@@ -4,7 +4,8 @@ from .contour import ContourView
 from .ensemble import EnsembleView
 from .fall import FallView
 from .patient import PatientView
+from .qa import QAView
 from .report import ReportView
 from .stress import StressView
 
-__all__ = ["PatientView", "ContourView", "FallView", "AnimationView", "StressView", "ReportView", "EnsembleView"]
+__all__ = ["PatientView", "ContourView", "FallView", "AnimationView", "StressView", "ReportView", "EnsembleView", "QAView"]

@@ -7,7 +7,8 @@ from hipapp.qa_state import ReviewSession, store_label
 from hipfrac_core.errors import InputError
 from hipfrac_core.phantoms.hip import make_hip_phantom
 from hipfrac_core.phantoms.io import write_dicom
-from hipfrac_core.qa.queue import queue_manifest
+from hipfrac_core.cohort.manifest import read_manifest
+from hipfrac_core.qa.queue import file_sha256, queue_manifest
 from hipfrac_core.store import Store
 
 HEADER = "patient_id,hip,sex,height_m,mass_kg\n"
@@ -32,10 +33,16 @@ def session(cohort, tmp_path):
     store = Store(tmp_path / "db.sqlite")
     run = queue_manifest(cohort / "manifest.csv", store, workers=0)
     assert len(run.added) == 3 and not run.refused
-    s = ReviewSession(store, reviewer="alice", image_root=str(cohort), store_name="db.sqlite")
+    s = ReviewSession(store, reviewer="alice", image_root=str(cohort), store_name="db.sqlite",
+                      scan_files=scan_files(store, cohort / "manifest.csv"))
     s.state.auto_compute = True
     yield s
     store.close()
+
+
+def scan_files(store, manifest):
+    """(patient key, image SHA-256) -> file, as hipapp --qa MANIFEST gives the session."""
+    return {(store.patient_key(r.patient_id), file_sha256(r.hip)): r.hip for r in read_manifest(manifest)}
 
 
 def whats(store, item_id):
@@ -132,7 +139,9 @@ def test_missing_scan_is_said_in_words(cohort, tmp_path):
     with Store(tmp_path / "m.sqlite") as store:
         queue_manifest(cohort / "manifest.csv", store, workers=0)
         s = ReviewSession(store, reviewer="alice", image_root=str(tmp_path))
-        assert "start the review with --image-root" in s.message and s.state.hip_image is None
+        # without the manifest's files the stored path (if any) is looked for under the image root
+        assert s.state.hip_image is None and s.message_kind == "warning"
+        assert "start the review" in s.message and str(tmp_path) not in s.message.split("is not at")[0]
 
 
 def test_store_label_hides_passwords():

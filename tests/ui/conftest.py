@@ -48,9 +48,12 @@ def free_port() -> int:
 
 
 class AppServer:
-    """``python -m hipapp.app`` on a free localhost port, stopped by its pid."""
+    """``python -m hipapp.app`` on a free localhost port, stopped by its pid.
 
-    def __init__(self, tmp: Path, *, demo=True):
+    ``extra_args``: more command-line arguments (e.g. the review mode's ``--qa ...``).
+    """
+
+    def __init__(self, tmp: Path, *, demo=True, extra_args=(), timeout=90):
         self.port = free_port()
         self.url = f"http://127.0.0.1:{self.port}/"
         env = dict(os.environ, HIPAPP_OUTPUT=str(tmp / "reports"), PYTHONUNBUFFERED="1")
@@ -59,9 +62,10 @@ class AppServer:
         args = [sys.executable, "-m", "hipapp.app", "--port", str(self.port), "--no-browser"]
         if not demo:
             args.append("--no-demo")
+        args.extend(str(a) for a in extra_args)
         self.log = open(tmp / f"server-{self.port}.log", "w+")
         self.proc = subprocess.Popen(args, cwd=REPO, env=env, stdout=self.log, stderr=subprocess.STDOUT)
-        self._wait()
+        self._wait(timeout)
 
     def _wait(self, timeout=90):
         t0 = time.time()
@@ -90,6 +94,12 @@ class AppServer:
                 self.proc.kill()
                 self.proc.wait()
         self.log.close()
+
+
+@pytest.fixture(scope="session")
+def app_server_class():
+    """:class:`AppServer`, for a module that overrides ``app_server`` to serve hipapp with other arguments."""
+    return AppServer
 
 
 @pytest.fixture(scope="session")
