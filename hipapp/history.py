@@ -18,7 +18,6 @@ history; neither the key nor the ID reaches a report.
 """
 from __future__ import annotations
 
-import tempfile
 import weakref
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,9 +25,9 @@ from typing import Any
 
 import param
 
-from hipfrac_core.cli.history import dicom_patient_id, record_assessment, visit_rows
+from hipfrac_core.cli.history import record_assessment, visit_rows
 from hipfrac_core.errors import HipfracError, InputError
-from hipfrac_core.report import Trend, prepare_output_folder, write_report
+from hipfrac_core.report import Trend
 from hipfrac_core.store import Store
 
 __all__ = ["PatientHistory", "HistoryListing", "NO_PATIENT_ID", "history_of"]
@@ -160,33 +159,26 @@ class PatientHistory(param.Parameterized):
         """Write the report of the loaded case into ``out_dir`` (default: ``state.output_folder``), after
         adding the assessment to the patient's record; the report has the trend with more than one visit.
 
-        The same steps as :meth:`hipapp.state.AppState.export_report`, with the record and the trend
-        between the assessment and the writing.  The trend is None when nothing was filed (see
+        :meth:`hipapp.state.AppState.export_report`, which files the assessment (:meth:`record`) after
+        checking the folder and before writing.  The trend is None when nothing was filed (see
         :meth:`can_record`; an incomplete assessment is not filed either): the report is written all
         the same, without a trend.
         """
-        folder = out_dir if out_dir is not None else state.output_folder
-        if not folder:
-            raise InputError("choose an output folder first")
-        folder_p = Path(folder).expanduser()
-        if folder_p.exists() and not folder_p.is_dir():
-            raise InputError(f"{str(folder_p)!r} is a file, expected a folder")
-        prepare_output_folder(folder_p)  # a folder that cannot take the report: refused before anything is stored
-        if state.include_identifiers:
-            # AppState has no public call for this yet; export_report makes the same one
-            state._reread_with_identifiers()
-        a = state.assessment()
-        trend = self.record(state, a) if a and self.can_record(state) else None
-        ensemble = state.ensemble_record(a) if state.include_ensemble and a else None
-        paths = write_report(a, folder_p, include_identifiers=state.include_identifiers, ensemble=ensemble,
-                             trend=trend)
-        return {k: Path(v) for k, v in dict(paths).items()}, trend
+        filed: list[Trend | None] = []
+        return state.export_report(out_dir, trend_for=self._filer(state, filed)), (filed or [None])[0]
 
     def report_bytes(self, state) -> tuple[dict[str, bytes], Trend | None]:
         """The report files as bytes keyed by suffix ("pdf", "json", "html"), as :meth:`export` writes them."""
-        with tempfile.TemporaryDirectory(prefix="hipapp-report-") as tmp:
-            paths, trend = self.export(state, tmp)
-            return {Path(p).suffix.lstrip("."): Path(p).read_bytes() for p in paths.values()}, trend
+        filed: list[Trend | None] = []
+        return state.report_bytes(trend_for=self._filer(state, filed)), (filed or [None])[0]
+
+    def _filer(self, state, filed: list):
+        """The ``trend_for`` hook of an export: files the assessment when it can; the trend goes to ``filed``."""
+        def trend_for(a):
+            filed.append(self.record(state, a) if a and self.can_record(state) else None)
+            return filed[-1]
+
+        return trend_for
 
 
 #: One history model per case (AppState): the Patient and Report steps share the typed key and its listing.
@@ -215,18 +207,7 @@ def history_of(state, db: str | None) -> PatientHistory:
 
 def _hip_patient_id(state) -> str | None:
     """The DICOM Patient ID of the loaded hip scan (read for the keyed hash only), or None."""
-    img = state.hip_image
-    if img is None:
-        return None
-    ident = img.provenance.identifiers or {}
-    if str(ident.get("patient_id") or "").strip():
-        return str(ident["patient_id"]).strip()
-    # the image is read without identifiers by default; the file it came from has the ID.  AppState
-    # keeps it in _origins (no public accessor yet)
-    origin = state._origins.get("hip")
-    if origin is None:
-        return None
-    return dicom_patient_id(origin.data if origin.data is not None else origin.path)
+    return state.hip_patient_id()
 
 
 def _case_hash(state) -> str | None:

@@ -92,6 +92,7 @@ from hipfrac_core.body.route import STT_RANGE_M, body_setup
 from hipfrac_core.body.torques import fit_polynomial_trajectory, read_recording
 from hipfrac_core.case import case_hash as _case_hash
 from hipfrac_core.case import image_fingerprint
+from hipfrac_core.cli.history import dicom_patient_id
 from hipfrac_core.demo import demo_patient
 from hipfrac_core.errors import HipfracError, InputError
 from hipfrac_core.femur.geometry import Correction
@@ -1193,11 +1194,16 @@ class AppState(param.Parameterized):
             stage = self._body_stage(self._body_setup(est), est)
             return assess(patient, options=self.assess_options(), corrections=self.core_corrections(), body=stage)
 
-    def export_report(self, out_dir: str | None = None) -> dict[str, Path]:
+    def export_report(self, out_dir: str | None = None, *, trend_for: Callable[[Any], Any] | None = None
+                      ) -> dict[str, Path]:
         """Write report.json/.pdf/.html into ``out_dir`` (default: ``output_folder``).
 
         The folder is the user's choice; the file names are the core's and go
         through ``hipfrac_core.io_utils.safe_join`` inside ``write_report``.
+        ``trend_for(assessment)``, when given, runs after the folder is checked
+        and before the report is written; what it returns (a
+        :class:`hipfrac_core.report.trend.Trend` or None) is the report's
+        trend over visits (the patient history files the assessment there).
         """
         folder = out_dir if out_dir is not None else self.output_folder
         if not folder:
@@ -1210,8 +1216,27 @@ class AppState(param.Parameterized):
             self._reread_with_identifiers()
         a = self.assessment()
         ensemble = self.ensemble_record(a) if self.include_ensemble and a else None
-        paths = write_report(a, folder_p, include_identifiers=self.include_identifiers, ensemble=ensemble)
+        trend = trend_for(a) if trend_for is not None else None
+        paths = write_report(a, folder_p, include_identifiers=self.include_identifiers, ensemble=ensemble,
+                             trend=trend)
         return {k: Path(v) for k, v in dict(paths).items()}
+
+    def hip_patient_id(self) -> str | None:
+        """The DICOM Patient ID of the loaded hip scan, or None.
+
+        Read from the file when the image was loaded without identifiers (the
+        default); it is used for the store's keyed hash only and never shown.
+        """
+        img = self.hip_image
+        if img is None:
+            return None
+        ident = img.provenance.identifiers or {}
+        if str(ident.get("patient_id") or "").strip():
+            return str(ident["patient_id"]).strip()
+        origin = self._origins.get("hip")
+        if origin is None:
+            return None
+        return dicom_patient_id(origin.data if origin.data is not None else origin.path)
 
     # ---------------------------------------------------------------- fall ensemble
     @property
@@ -1365,8 +1390,8 @@ class AppState(param.Parameterized):
             return
         self._set_ens_status(done)
 
-    def report_bytes(self) -> dict[str, bytes]:
+    def report_bytes(self, *, trend_for: Callable[[Any], Any] | None = None) -> dict[str, bytes]:
         """The report files as bytes keyed by suffix ("pdf", "json", "html"), via a temp folder."""
         with tempfile.TemporaryDirectory(prefix="hipapp-report-") as tmp:
-            paths = self.export_report(tmp)
+            paths = self.export_report(tmp, trend_for=trend_for)
             return {Path(p).suffix.lstrip("."): Path(p).read_bytes() for p in paths.values()}
