@@ -101,6 +101,15 @@ def badge(status: str) -> str:
             f'{html.escape(STATUS_WORDS.get(status, status))}</span>')
 
 
+def _when(utc: str | None) -> str:
+    """A stored UTC time as a reviewer reads it: '2026-12-18 11:12 UTC'.
+
+    >>> _when("2026-12-18T11:12:44.240876+00:00")
+    '2026-12-18 11:12 UTC'
+    """
+    return f"{utc[:16].replace('T', ' ')} UTC" if utc else "an unknown time"
+
+
 def _raised_words(item) -> list[str]:
     flags = item.qa_flags if isinstance(item.qa_flags, dict) else {}
     return [flag_words(c) for c in flags.get("raised", [])]
@@ -244,8 +253,8 @@ class QAView(pn.viewable.Viewer):
         if item.status != "open" and item.reviewer:
             what = STATUS_WORDS.get(item.status, item.status)
             extra = f": {html.escape(item.comment)}" if item.status == "rejected" and item.comment else ""
-            lines.append(f"Decision: {what} by {html.escape(item.reviewer)} at {html.escape(item.updated_utc or '')}"
-                         f" UTC{extra}")
+            lines.append(f"Decision: {what} by {html.escape(item.reviewer)} at {html.escape(_when(item.updated_utc))}"
+                         f"{extra}")
         flags = item.qa_flags.get("flags", []) if isinstance(item.qa_flags, dict) else []
         raised = [f for f in flags if isinstance(f, dict) and f.get("raised")]
         if raised:

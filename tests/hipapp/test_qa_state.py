@@ -4,10 +4,10 @@ from __future__ import annotations
 import pytest
 
 from hipapp.qa_state import ReviewSession, store_label
+from hipfrac_core.cohort.manifest import read_manifest
 from hipfrac_core.errors import InputError
 from hipfrac_core.phantoms.hip import make_hip_phantom
 from hipfrac_core.phantoms.io import write_dicom
-from hipfrac_core.cohort.manifest import read_manifest
 from hipfrac_core.qa.queue import file_sha256, queue_manifest
 from hipfrac_core.store import Store
 
@@ -162,3 +162,62 @@ def test_decisions_record_the_reviewers_measurements(session):
     assert set(radius) == {first.segmentation_id, second.segmentation_id}  # the rejected one has none
     assert radius[second.segmentation_id]["alice"] == pytest.approx((hc[2] + 4) * 0.5, abs=0.01)
     assert {"head_center_x_mm", "neck_width_mm", "neck_shaft_angle_deg"} <= set(store.quantities())
+
+
+# -- hipapp --qa: bad input is one line on stderr and exit 2 (nothing served) ---------------------
+def _main(argv, capsys):
+    from hipapp.app import main
+
+    code = main(argv)
+    err = capsys.readouterr().err
+    return code, err
+
+
+def test_qa_needs_a_reviewer(cohort, tmp_path, capsys):
+    code, err = _main(["--qa", str(cohort / "manifest.csv"), "--db", str(tmp_path / "x.sqlite")], capsys)
+    assert code == 2 and err.strip() == "hipapp: --qa needs --reviewer NAME (the name recorded with every decision)"
+    assert not (tmp_path / "x.sqlite").exists()
+
+
+@pytest.mark.parametrize("what", ["missing manifest", "missing store", "not a store", "newer store", "reviewer alone"])
+def test_qa_bad_input_is_one_line(what, tmp_path, capsys):
+    from sqlalchemy import text
+
+    argv = ["--qa", str(tmp_path / "none.csv"), "--reviewer", "alice", "--db", str(tmp_path / "db.sqlite")]
+    expect = "does not exist"
+    if what == "missing store":
+        argv = ["--qa", str(tmp_path / "none.sqlite"), "--reviewer", "alice"]
+    elif what == "not a store":
+        (tmp_path / "junk.sqlite").write_text("hello")
+        argv, expect = ["--qa", str(tmp_path / "junk.sqlite"), "--reviewer", "alice"], "cannot open the store"
+    elif what == "newer store":
+        with Store(tmp_path / "new.sqlite") as s, s.engine.begin() as c:
+            c.execute(text("INSERT INTO schema_version (version, applied_utc, software_version) "
+                           "VALUES (999, '2030-01-01', '99')"))
+        argv, expect = ["--qa", str(tmp_path / "new.sqlite"), "--reviewer", "alice"], "newer hipfrac"
+    elif what == "reviewer alone":
+        argv, expect = ["--reviewer", "alice"], "belong to the review mode"
+    code, err = _main(argv, capsys)
+    assert code == 2 and expect in err, err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err and "Error" not in err
+
+
+def test_qa_from_a_store_resolves_scans_under_its_folder(cohort, tmp_path):
+    """A store given as such: the scans' stored relative paths are found under the store file's folder."""
+    import shutil
+
+    from hipapp.app import open_review_store
+
+    shutil.copytree(cohort / "images", tmp_path / "images")
+    shutil.copy(cohort / "manifest.csv", tmp_path / "manifest.csv")
+    db = tmp_path / "db.sqlite"
+    with Store(db, image_root=tmp_path) as s:
+        queue_manifest(tmp_path / "manifest.csv", s, workers=0)
+    store, label, root, patients, files = open_review_store(str(db), db=None)
+    try:
+        assert (label, root, patients, files) == ("db.sqlite", str(tmp_path), {}, {})
+        s = ReviewSession(store, reviewer="bob", image_root=root)
+        assert store.scan(s.item.scan_id)["relative_path"].startswith("images/")  # relative to the root given
+        assert s.state.hip_image is not None and s.message == ""
+    finally:
+        store.close()
