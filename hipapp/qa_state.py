@@ -100,6 +100,22 @@ def store_label(db: str) -> str:
     return make_url(text).render_as_string(hide_password=True)
 
 
+def _segmentation_corrections(value) -> dict[str, tuple]:
+    """A decision's value as the segmentation's corrections (and AppState's inputs): head circle, neck region.
+
+    >>> _segmentation_corrections({"head_circle": [90, 80.126, 41]})
+    {'head_circle': (90.0, 80.13, 41.0)}
+    """
+    value = value if isinstance(value, dict) else {}
+    out = {}
+    hc, nr = value.get("head_circle"), value.get("neck_region")
+    if hc is not None and len(hc) == 3 and all(math.isfinite(float(v)) for v in hc):
+        out["head_circle"] = tuple(round(float(v), 2) for v in hc)
+    if nr is not None and len(nr) == 2:
+        out["neck_region"] = tuple(tuple(round(float(v), 2) for v in p) for p in nr)
+    return out
+
+
 def _raised(item: ReviewItem) -> list[str]:
     flags = item.qa_flags if isinstance(item.qa_flags, dict) else {}
     return [str(c) for c in flags.get("raised", [])]
@@ -328,19 +344,23 @@ class ReviewSession(param.Parameterized):
         return self._images[item.scan_id]
 
     def thumbnail_png(self, item: ReviewItem, *, width: int = 96) -> bytes | None:
-        """A small PNG of the item's QA overlay (:func:`hipfrac_core.femur.overlay.render_overlay`),
-        or None when its scan cannot be read."""
-        if item.segmentation_id not in self._thumbs:
+        """A small PNG of the item's QA overlay (:func:`hipfrac_core.femur.overlay.render_overlay`) with the
+        corrections in force, or None when its scan cannot be read."""
+        corr = _segmentation_corrections(item.value) if item.status == "corrected" else {}
+        key = (item.segmentation_id, repr(sorted(corr.items())))
+        if key not in self._thumbs:
+            if len(self._thumbs) > 256:
+                self._thumbs.clear()
             try:
                 img = self.image(item)
-                rgb = render_overlay(img, segment_stage(img, side=img.side), scale=1)
+                rgb = render_overlay(img, segment_stage(img, side=img.side, corrections=corr), scale=1)
                 h = max(1, int(round(rgb.shape[0] * width / rgb.shape[1])))
                 small = cv2.resize(rgb, (width, h), interpolation=cv2.INTER_AREA)
                 ok, buf = cv2.imencode(".png", cv2.cvtColor(small, cv2.COLOR_RGB2BGR))
-                self._thumbs[item.segmentation_id] = buf.tobytes() if ok else None
+                self._thumbs[key] = buf.tobytes() if ok else None
             except (HipfracError, OSError):
-                self._thumbs[item.segmentation_id] = None
-        return self._thumbs[item.segmentation_id]
+                self._thumbs[key] = None
+        return self._thumbs[key]
 
     def _show(self, item: ReviewItem) -> None:
         """Put the item's image, its saved corrections and (from a manifest) its patient's data in the AppState."""
@@ -350,15 +370,11 @@ class ReviewSession(param.Parameterized):
             self._clear_image()
             self._say(refusal_text(exc), "warning")
             return
-        value = item.value if isinstance(item.value, dict) else {}
+        corr = _segmentation_corrections(item.value)
         values: dict[str, Any] = {"hip_image": img, "whole_body_image": None, "landmarks": {},
                                   "head_circle": None, "neck_region": None}
         values.update(self.patient_data.get(item.patient_key or "", {}))
-        hc, nr = value.get("head_circle"), value.get("neck_region")
-        if hc is not None and len(hc) == 3 and all(math.isfinite(float(v)) for v in hc):
-            values["head_circle"] = tuple(round(float(v), 2) for v in hc)
-        if nr is not None:
-            values["neck_region"] = tuple(tuple(round(float(v), 2) for v in p) for p in nr)
+        values.update(corr)
         try:
             self.state.param.update(**values)
         except Exception as exc:  # a bug in hipfrac: logged, the reviewer told it is one

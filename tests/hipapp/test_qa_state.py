@@ -66,8 +66,10 @@ def test_accept_correct_reject_undo_write_audit_rows(session):
     assert session.accept()
     assert session.item.id == second  # on to the next scan
     hc = session.state.current_head_circle()
+    automatic = session.thumbnail_png(session.item)
     session.state.set_head_circle(hc[0] + 3, hc[1] - 2, hc[2])
     assert session.accept()
+    assert session.thumbnail_png(store.open_review(second)) != automatic  # the thumbnail shows the correction
     assert session.reject("the femoral head is cut off")
     assert whats(store, first) == [("alice", "review saved: accepted")]
     assert whats(store, second) == [("alice", "review saved: corrected")]
