@@ -208,6 +208,13 @@ class ReviewSession(param.Parameterized):
         self._show(item)
         self.revision += 1
 
+    def open_item(self, item_id: int) -> None:
+        """Make the review item with this id current (if this view of the queue shows it)."""
+        pos = next((k for k, i in enumerate(self.items) if i.id == int(item_id)), None)
+        if pos is None:
+            return self._say(f"review item {item_id} is not in this view of the queue", "info")
+        self.open(pos)
+
     def next(self) -> None:
         if self.items and self.index >= len(self.items) - 1:
             return self._say("this is the last scan in this view of the queue", "info")

@@ -7,7 +7,7 @@ stays offline) and a status badge; status and flag filters; and the
 current scan in the single-patient :class:`ContourView` (a head-circle drag
 there is a correction, saved with the next accept).
 
-Keyboard (ignored while typing in a box): **A** accept, **R** reject (the
+A click on a queue row opens that scan.  Keyboard (ignored while typing in a box): **A** accept, **R** reject (the
 reason box takes the focus; Enter confirms, Esc leaves it), **N** or
 **→** next, **P** or **←** previous, **U** or **Ctrl+Z** undo the last
 decision.  Panel has no global key binding, so :class:`KeyShortcuts` (a
@@ -38,7 +38,8 @@ BADGE_COLOURS = {"open": "#6c757d", "accepted": "#2e7d32", "corrected": "#1565c0
 
 
 class KeyShortcuts(pn.reactive.ReactiveHTML):
-    """Document-wide keyboard shortcuts: ``command`` becomes ``"<action>|<n>|<reason>"`` on each press."""
+    """Document-wide keyboard shortcuts and clicks on queue rows: ``command`` becomes
+    ``"<action>|<n>|<argument>"`` on each (the argument: a rejection's reason, the clicked row's item)."""
 
     command = param.String(default="")
 
@@ -84,6 +85,13 @@ state.handler = (e) => {
   if (action) { e.preventDefault(); send(action, ''); }
 };
 document.addEventListener('keydown', state.handler, true);
+// a click on a queue row opens that scan
+if (state.clicker) { document.removeEventListener('click', state.clicker, true); }
+state.clicker = (e) => {
+  const row = e.composedPath().find(n => n.classList && n.classList.contains('hipapp-qa-row'));
+  if (row && row.dataset.item) { send('open', row.dataset.item); }
+};
+document.addEventListener('click', state.clicker, true);
 """}
 
 
@@ -165,13 +173,15 @@ class QAView(pn.viewable.Viewer):
             text = reason if reason is not None else (self.reason_in.value_input or self.reason_in.value)
             if s.reject(text):
                 self.reason_in.value = DEFAULT_REASON
+        elif action == "open" and str(reason or "").isdigit():
+            s.open_item(int(reason))
         elif action in ("accept", "next", "previous", "undo"):
             getattr(s, action)()
 
     def _on_key(self, event):
         action, _, rest = (event.new or "").partition("|")
         _, _, reason = rest.partition("|")
-        self.do(action, reason if action == "reject" else None)
+        self.do(action, reason if action in ("reject", "open") else None)
 
     # -- the head-centre drag on the next scans -------------------------------------------
     # Work-around (HoloViews 1.23): the Contour plot's drag handles carry a value column ("role")
@@ -235,7 +245,8 @@ class QAView(pn.viewable.Viewer):
             style = "background:#fff3c4;border:2px solid #e0a800" if here else "border:1px solid #ddd"
             rows.append(
                 f"<div class='hipapp-qa-row{' hipapp-qa-current' if here else ''}' data-item='{item.id}' "
-                f"style='display:flex;gap:8px;padding:4px;margin:3px 0;border-radius:4px;{style}'>"
+                f"style='display:flex;gap:8px;padding:4px;margin:3px 0;border-radius:4px;cursor:pointer;{style}' "
+                f"title='open this scan'>"
                 f"{_thumb_html(s, item)}<div style='font-size:0.9em'>"
                 f"<b>{k + 1}.</b> {badge(item.status)}<br>review item {item.id}<br>"
                 f"priority {item.priority:.2f}<br><span style='color:#555'>{html.escape(flags)}</span></div></div>")

@@ -93,6 +93,14 @@ def test_accept_correct_reject_undo_write_audit_rows(session):
     assert "undo" not in session.message
 
 
+def test_open_an_item_by_its_id(session):
+    last = session.items[-1]
+    session.open_item(last.id)
+    assert session.item.id == last.id and session.index == len(session.items) - 1
+    session.open_item(10_000)
+    assert session.item.id == last.id and session.message == "review item 10000 is not in this view of the queue"
+
+
 def test_undo_with_nothing_done_says_so(session):
     assert not session.undo()
     assert session.message == "nothing to undo: you have made no decision in this session"

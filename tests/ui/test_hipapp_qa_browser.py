@@ -179,6 +179,15 @@ def test_review_three_scans_with_the_keyboard(page, cohort, artifacts):
     wait_text(page, ".hipapp-qa-item", rf"Scan 2 of 3: review item {second.id}\b.*corrected by alice")
     assert head_inputs(page) == pytest.approx(hc, abs=0.01)
     page.screenshot(path=str(artifacts / "qa_3_reviewed.png"))
+    # the status filter: only the rejected scan, then all again
+    page.locator(".hipapp-qa-status-filter select").first.select_option(label="Rejected")
+    wait_text(page, ".hipapp-qa-item", rf"Scan 1 of 1: review item {third.id}\b.*rejected by alice at .* UTC: femoral head cut")
+    assert len(page.locator(".hipapp-qa-row").all()) == 1
+    page.locator(".hipapp-qa-status-filter select").first.select_option(label="All")
+    wait_text(page, ".hipapp-qa-item", r"Scan \d of 3")
+    # a click on a queue row opens that scan
+    page.locator(".hipapp-qa-row").first.click()
+    wait_text(page, ".hipapp-qa-item", rf"Scan 1 of 3: review item {first.id}\b.*accepted by alice")
 
     words = page_text(page)
     assert not re.search(r"\b\w+(Error|Exception)\b", words)
