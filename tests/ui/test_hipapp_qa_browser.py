@@ -7,11 +7,15 @@ centre and accepting it, rejects the third with a typed reason, undoes that
 and rejects again; it checks the audit rows in the store, that the page
 made no request to another host, and that ``hipfrac cohort --db`` assessed
 the second patient with the correction and did not assess the third.  The
-queue screenshot is the README's (docs/img/hipapp_qa_queue.png).
+queue screenshot is the README's: with ``HIPAPP_DOC_SCREENSHOTS=1`` it is
+written to docs/img/hipapp_qa_queue.png (phantom data only), otherwise to
+tests/ui/artifacts/ (each run's store has its own patient keys, so the
+picture differs a little every time).
 """
 from __future__ import annotations
 
 import json
+import os
 import re
 import subprocess
 import sys
@@ -151,8 +155,8 @@ def test_review_three_scans_with_the_keyboard(page, cohort, artifacts):
     wait_text(page, ".hipapp-qa-header", r"2 reviewed, 1 left")
     time.sleep(1.0)
     page.screenshot(path=str(artifacts / "qa_2_after_correction.png"))
-    DOC_SHOT.parent.mkdir(parents=True, exist_ok=True)
-    page.screenshot(path=str(DOC_SHOT), clip={"x": 0, "y": 0, "width": 1400, "height": 760})
+    shot = DOC_SHOT if os.environ.get("HIPAPP_DOC_SCREENSHOTS") == "1" else artifacts / DOC_SHOT.name
+    page.screenshot(path=str(shot), clip={"x": 0, "y": 0, "width": 1400, "height": 760})
     # 3. reject with a typed reason
     reject_by_keyboard(page, "femoral head cut off by the field edge")
     wait_text(page, ".hipapp-qa-message", rf"review item {third.id} rejected")
