@@ -350,11 +350,18 @@ class ReviewSession(param.Parameterized):
             self._images[item.scan_id] = img
         return self._images[item.scan_id]
 
+    def _thumb_key(self, item: ReviewItem):
+        corr = _segmentation_corrections(item.value) if item.status == "corrected" else {}
+        return (item.segmentation_id, repr(sorted(corr.items()))), corr
+
+    def has_thumbnail(self, item: ReviewItem) -> bool:
+        """True when :meth:`thumbnail_png` of the item is ready (no image to read, no segmentation to run)."""
+        return self._thumb_key(item)[0] in self._thumbs
+
     def thumbnail_png(self, item: ReviewItem, *, width: int = 96) -> bytes | None:
         """A small PNG of the item's QA overlay (:func:`hipfrac_core.femur.overlay.render_overlay`) with the
         corrections in force, or None when its scan cannot be read."""
-        corr = _segmentation_corrections(item.value) if item.status == "corrected" else {}
-        key = (item.segmentation_id, repr(sorted(corr.items())))
+        key, corr = self._thumb_key(item)
         if key not in self._thumbs:
             if len(self._thumbs) > 256:
                 self._thumbs.clear()

@@ -25,7 +25,7 @@ from holoviews.plotting.bokeh.callbacks import Callback as HvCallback
 from holoviews.plotting.bokeh.callbacks import PointDrawCallback
 
 from ..qa_state import DEFAULT_REASON, STATUS_FILTERS, STATUS_WORDS, ReviewSession, flag_words
-from ._common import session_doc
+from ._common import later, session_doc
 from .contour import ContourView
 
 __all__ = ["QAView", "KeyShortcuts", "QUEUE_ROWS"]
@@ -95,7 +95,9 @@ document.addEventListener('click', state.clicker, true);
 """}
 
 
-def _thumb_html(session: ReviewSession, item) -> str:
+def _thumb_html(session: ReviewSession, item, *, compute: bool) -> str:
+    if not compute and not session.has_thumbnail(item):
+        return '<div style="width:96px;height:110px;background:#eee;color:#777;font-size:0.8em">drawing ...</div>'
     png = session.thumbnail_png(item)
     if png is None:
         return '<div style="width:96px;height:110px;background:#444;color:#ddd;font-size:0.8em">no image</div>'
@@ -226,19 +228,31 @@ class QAView(pn.viewable.Viewer):
         options = self._flag_options()
         if options != self.flag_in.options:
             self.flag_in.options = options
-        self.queue.object = self._queue_html()
+        # the rows first, then the thumbnails not drawn yet (each reads a scan and segments it)
+        self.queue.object = self._queue_html(compute=False)
+        if self._missing_thumbnails():
+            later(self, "_thumbs_scheduled", lambda: setattr(self.queue, "object", self._queue_html(compute=True)))
         self.item_info.object = self._item_html()
         fg, bg = MESSAGE_COLOURS[s.message_kind]
         self.message.object = (f"<div style='padding:6px 10px;border-radius:4px;color:{fg};background:{bg}'>"
                                f"{html.escape(s.message)}</div>" if s.message else "")
 
-    def _queue_html(self) -> str:
+    def _shown_rows(self) -> range:
+        s = self.session
+        lo = max(0, min(s.index - 3, len(s.items) - QUEUE_ROWS))
+        return range(lo, min(len(s.items), lo + QUEUE_ROWS))
+
+    def _missing_thumbnails(self) -> bool:
+        return any(not self.session.has_thumbnail(self.session.items[k]) for k in self._shown_rows())
+
+    def _queue_html(self, *, compute: bool = True) -> str:
         s = self.session
         if not s.items:
             return "<i>No scans in this view of the queue: change the filters.</i>"
-        lo = max(0, min(s.index - 3, len(s.items) - QUEUE_ROWS))
+        shown = self._shown_rows()
+        lo = shown.start
         rows = []
-        for k in range(lo, min(len(s.items), lo + QUEUE_ROWS)):
+        for k in shown:
             item = s.items[k]
             here = k == s.index
             flags = ", ".join(_raised_words(item)) or "no flags"
@@ -247,7 +261,7 @@ class QAView(pn.viewable.Viewer):
                 f"<div class='hipapp-qa-row{' hipapp-qa-current' if here else ''}' data-item='{item.id}' "
                 f"style='display:flex;gap:8px;padding:4px;margin:3px 0;border-radius:4px;cursor:pointer;{style}' "
                 f"title='open this scan'>"
-                f"{_thumb_html(s, item)}<div style='font-size:0.9em'>"
+                f"{_thumb_html(s, item, compute=compute)}<div style='font-size:0.9em'>"
                 f"<b>{k + 1}.</b> {badge(item.status)}<br>review item {item.id}<br>"
                 f"priority {item.priority:.2f}<br><span style='color:#555'>{html.escape(flags)}</span></div></div>")
         more = "" if len(s.items) <= QUEUE_ROWS else f"<i>{len(s.items)} scans; showing {lo + 1}-{lo + len(rows)}</i>"

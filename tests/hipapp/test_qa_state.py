@@ -231,3 +231,39 @@ def test_qa_from_a_store_resolves_scans_under_its_folder(cohort, tmp_path):
         assert s.state.hip_image is not None and s.message == ""
     finally:
         store.close()
+
+
+@pytest.mark.parametrize("name", ["hipapp.qa_state", "hipapp.views.qa"])
+def test_doctests(name):
+    """The review mode's doctests (the project's testpaths collect hipfrac_core's only)."""
+    import doctest
+
+    import hipapp.qa_state
+    import hipapp.views.qa
+
+    mod = {"hipapp.qa_state": hipapp.qa_state, "hipapp.views.qa": hipapp.views.qa}[name]
+    res = doctest.testmod(mod, optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)
+    assert res.attempted > 0 and res.failed == 0
+
+
+def test_the_review_page_without_a_browser(session):
+    """QAView over the session: header, thumbnails inline (offline), badges, the actions, plain words."""
+    import re
+
+    from hipapp.views.qa import QAView
+
+    view = QAView(session=session)
+    assert "Reviewer: <b class='hipapp-qa-reviewer'>alice</b>" in view.header.object
+    assert "db.sqlite" in view.header.object and "0 reviewed, 3 left, 3 in the queue" in view.header.object
+    assert view.queue.object.count('src="data:image/png;base64,') == 3  # inline: no request for a thumbnail
+    assert view.queue.object.count("to review</span>") == 3
+    view.do("accept")
+    assert "1 reviewed, 2 left" in view.header.object and "accepted</span>" in view.queue.object
+    view.do("reject", "blurred")
+    assert "review item" in view.message.object and "rejected" in view.message.object
+    view.do("undo")
+    assert "to review again" in view.message.object
+    text = " ".join(str(p.object) for p in (view.header, view.queue, view.item_info, view.message))
+    assert not re.search(r"\bNone\b|Error\b|https?://", text)
+    assert session.store.patient_key("QA-STATE-0") not in text  # the key is shortened, the ID never there
+    assert "QA-STATE" not in text

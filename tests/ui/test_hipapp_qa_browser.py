@@ -137,6 +137,7 @@ def test_review_three_scans_with_the_keyboard(page, cohort, artifacts):
     header = text_of(page, ".hipapp-qa-header")
     assert "Reviewer: alice" in header and "Store: db.sqlite" in header
     assert "0 reviewed, 3 left, 3 in the queue" in header
+    page.wait_for_selector(".hipapp-qa-row img >> nth=2", timeout=60_000)  # thumbnails follow the rows
     assert len(page.locator(".hipapp-qa-row img").all()) == 3  # a QA overlay thumbnail per scan
     wait_text(page, ".hipapp-qa-item", rf"Scan 1 of 3: review item {first.id}\b")
     wait_text(page, ".hipapp-contour-fri", r"neck")
