@@ -43,7 +43,7 @@ from hipfrac_core.store import ReviewItem, Store
 
 from .state import AppState, internal_error, refusal_text
 
-__all__ = ["ReviewSession", "STATUS_WORDS", "STATUS_FILTERS", "flag_words", "store_label"]
+__all__ = ["ReviewSession", "STATUS_WORDS", "STATUS_FILTERS", "flag_words", "store_label", "utc_words"]
 
 #: A review status in the reviewer's words (the store's keys stay out of the GUI).
 STATUS_WORDS = {"open": "to review", "accepted": "accepted", "corrected": "corrected", "rejected": "rejected"}
@@ -98,6 +98,15 @@ def store_label(db: str) -> str:
     from sqlalchemy import make_url
 
     return make_url(text).render_as_string(hide_password=True)
+
+
+def utc_words(utc: str | None) -> str:
+    """A stored UTC time as a reviewer reads it.
+
+    >>> utc_words("2026-12-18T11:12:44.240876+00:00")
+    '2026-12-18 11:12 UTC'
+    """
+    return f"{utc[:16].replace('T', ' ')} UTC" if utc else "an unknown time"
 
 
 def _segmentation_corrections(value) -> dict[str, tuple]:
@@ -257,8 +266,8 @@ class ReviewSession(param.Parameterized):
         try:
             now = self.store.open_review(mine.id)
             if now.version != mine.version:
-                self._say(f"cannot undo: review item {now.id} was saved by {now.reviewer} at {now.updated_utc} "
-                          "UTC after your decision; nothing was changed", "danger")
+                self._say(f"cannot undo: review item {now.id} was saved by {now.reviewer} at "
+                          f"{utc_words(now.updated_utc)} after your decision; nothing was changed", "danger")
                 self._done.pop()
                 return False
             restored = self.store.undo_review(now, reviewer=self.reviewer)
@@ -285,7 +294,9 @@ class ReviewSession(param.Parameterized):
         except ConflictError as exc:  # someone saved it meanwhile: nothing written, show whose decision it is
             self.refresh(keep=item.id)
             self.open(self.index)
-            self._say(refusal_text(exc), "danger")
+            self._say(f"review item {exc.item_id} was saved by {exc.other_reviewer or 'another reviewer'} at "
+                      f"{utc_words(exc.other_time_utc)} after you opened it; nothing was saved. It is reopened "
+                      "with their decision shown: decide again to replace it", "danger")
             return False
         except HipfracError as exc:
             self._say(refusal_text(exc), "danger")

@@ -24,7 +24,7 @@ import param
 from holoviews.plotting.bokeh.callbacks import Callback as HvCallback
 from holoviews.plotting.bokeh.callbacks import PointDrawCallback
 
-from ..qa_state import DEFAULT_REASON, STATUS_FILTERS, STATUS_WORDS, ReviewSession, flag_words
+from ..qa_state import DEFAULT_REASON, STATUS_FILTERS, STATUS_WORDS, ReviewSession, flag_words, utc_words
 from ._common import later, session_doc
 from .contour import ContourView
 
@@ -105,19 +105,15 @@ def _thumb_html(session: ReviewSession, item, *, compute: bool) -> str:
 
 
 def badge(status: str) -> str:
+    """A status badge, in the reviewer's words.
+
+    >>> "to review</span>" in badge("open"), "#c62828" in badge("rejected")
+    (True, True)
+    """
     colour = BADGE_COLOURS.get(status, "#6c757d")
     return (f'<span class="hipapp-qa-badge hipapp-qa-badge-{html.escape(status)}" style="background:{colour};'
             f'color:white;border-radius:8px;padding:1px 8px;font-size:0.85em">'
             f'{html.escape(STATUS_WORDS.get(status, status))}</span>')
-
-
-def _when(utc: str | None) -> str:
-    """A stored UTC time as a reviewer reads it: '2026-12-18 11:12 UTC'.
-
-    >>> _when("2026-12-18T11:12:44.240876+00:00")
-    '2026-12-18 11:12 UTC'
-    """
-    return f"{utc[:16].replace('T', ' ')} UTC" if utc else "an unknown time"
 
 
 def _raised_words(item) -> list[str]:
@@ -278,7 +274,7 @@ class QAView(pn.viewable.Viewer):
         if item.status != "open" and item.reviewer:
             what = STATUS_WORDS.get(item.status, item.status)
             extra = f": {html.escape(item.comment)}" if item.status == "rejected" and item.comment else ""
-            lines.append(f"Decision: {what} by {html.escape(item.reviewer)} at {html.escape(_when(item.updated_utc))}"
+            lines.append(f"Decision: {what} by {html.escape(item.reviewer)} at {html.escape(utc_words(item.updated_utc))}"
                          f"{extra}")
         flags = item.qa_flags.get("flags", []) if isinstance(item.qa_flags, dict) else []
         raised = [f for f in flags if isinstance(f, dict) and f.get("raised")]

@@ -114,7 +114,8 @@ def test_conflict_names_the_other_reviewer_and_overwrites_nothing(session):
     finally:
         other.close()
     assert not session.accept()
-    assert "bob" in session.message and "nothing was saved" in session.message
+    assert session.message.startswith(f"review item {item.id} was saved by bob at 20")
+    assert "UTC after you opened it; nothing was saved" in session.message
     assert session.message_kind == "danger"
     now = session.store.open_review(item.id)
     assert (now.status, now.reviewer, now.comment) == ("rejected", "bob", "blurred")
