@@ -162,11 +162,10 @@ class ReviewSession(param.Parameterized):
         #: this session's decisions, newest last: the saved ReviewItem of each (undo pops them)
         self._done: list[ReviewItem] = []
         self._images: dict[int, Any] = {}
-        self._thumbs: dict[int, bytes | None] = {}
+        self._thumbs: dict[tuple[int, str], bytes | None] = {}
         self._all: list[ReviewItem] = []
         self.param.watch(lambda e: self.refresh(), ["status_filter", "flag_filter"])
-        self.refresh()
-        self.open(0)
+        self.refresh()  # opens the first item
 
     # -- the queue ------------------------------------------------------------------
     def refresh(self, keep: int | None = None) -> None:
