@@ -38,7 +38,7 @@ from hipfrac_core.errors import ConflictError, HipfracError, InputError
 from hipfrac_core.femur.overlay import render_overlay
 from hipfrac_core.imaging.loader import load_image
 from hipfrac_core.pipeline import segment_stage
-from hipfrac_core.qa.measure import review_measurements
+from hipfrac_core.qa.measure import review_measurements, scan_image
 from hipfrac_core.store import ReviewItem, Store
 
 from .state import AppState, internal_error, refusal_text
@@ -326,37 +326,23 @@ class ReviewSession(param.Parameterized):
         return ""
 
     # -- images -----------------------------------------------------------------------
-    def scan_path(self, item: ReviewItem) -> Path:
-        """The item's scan file: the manifest's (by patient key and image hash), else the store's relative path
-        under the image root."""
-        scan = self.store.scan(item.scan_id)
-        known = self.scan_files.get((scan["patient_key"], scan["image_sha256"]))
-        if known is not None:
-            return Path(known)
-        rel = scan.get("relative_path")
-        if not rel:
-            raise InputError(f"the store has no path for the scan of review item {item.id} (it was queued without "
-                             "one); start the review from the manifest the scan is in")
-        root = Path(self.image_root or ".")
-        path = root / rel
-        if not path.is_file():
-            raise InputError(f"the scan of review item {item.id} is not at {str(path)!r}; start the review "
-                             "with --image-root set to the folder the scans are in")
-        return path
-
     def image(self, item: ReviewItem):
-        """The item's hip image (read once per scan)."""
+        """The item's hip image, read once per scan: the manifest's file (found by patient key and image
+        hash), else the store's relative path under the image root
+        (:func:`hipfrac_core.qa.measure.scan_image`, which checks the file is the scan)."""
         if item.scan_id not in self._images:
             if len(self._images) > 16:
                 self._images.clear()
-            path = self.scan_path(item)
-            spacing = self.store.scan(item.scan_id).get("spacing_mm")
-            try:
-                img = load_image(path, scan_type="hip", include_identifiers=False)
-            except HipfracError:
-                if spacing is None:
-                    raise
-                img = load_image(path, scan_type="hip", include_identifiers=False, spacing_mm=float(spacing))
+            scan = self.store.scan(item.scan_id)
+            known = self.scan_files.get((scan["patient_key"], scan["image_sha256"]))
+            if known is not None:
+                img = load_image(known, spacing_mm=scan["spacing_mm"], scan_type="hip", side=scan["side"],
+                                 include_identifiers=False)
+            else:
+                img, why = scan_image(self.store, item, self.image_root or ".")
+                if img is None:
+                    raise InputError(f"{why}; start the review from the manifest the scan is in, or with "
+                                     "--image-root set to the folder the scans are under")
             self._images[item.scan_id] = img
         return self._images[item.scan_id]
 
