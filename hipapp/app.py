@@ -83,12 +83,12 @@ class App(pn.viewable.Viewer):
         _ensure_extension()
         s = self.state
         self.views = {
-            "patient": PatientView(state=s),
+            "patient": PatientView(state=s, db=self.db),  # with a store: earlier visits, filed exports
             "contour": ContourView(state=s),
             "fall": FallView(state=s),
             "animation": AnimationView(state=s),
             "stress": StressView(state=s),
-            "report": ReportView(state=s),
+            "report": ReportView(state=s, db=self.db),
         }
         self.tabs = pn.Tabs(*[(TITLES[k], v) for k, v in self.views.items()], dynamic=True,
                             sizing_mode="stretch_width", css_classes=["hipapp-tabs"])
@@ -214,7 +214,7 @@ def open_review_store(qa: str, *, db: str | None, image_root: str | None = None,
             rows = read_manifest(manifest)
             say(f"hipapp: queueing the hip scans of {len(rows)} patient(s) from {manifest.name} into {label} "
                 "(segmenting and flagging the new ones) ...")
-            run = queue_manifest(manifest, store, workers=workers, progress=say)  # paths kept relative to its folder
+            run = queue_manifest(manifest, store, workers=workers, progress=say)  # no paths stored: see below
             say(f"hipapp: queued {len(run.added)} scan(s), {len(run.skipped)} already in the store, "
                 f"{len(run.refused)} refused")
             patient_data = {store.patient_key(r.patient_id): _patient_data(r) for r in rows}
@@ -310,8 +310,9 @@ def _parser():
     p.add_argument("--no-warmup", dest="warmup", action="store_false", default=True,
                    help="skip computing the demo patient and rendering the views once before serving")
     p.add_argument("--db", default=None, metavar="PATH|URL",
-                   help="the case store: a SQLite file or a postgresql:// URL (with --qa: default ./hipfrac.sqlite)")
-    q = p.add_argument_group("review mode (issue 14)")
+                   help="the case store: a SQLite file or a postgresql:// URL; the Patient step lists earlier visits "
+                        "and a report export is filed there (with --qa: default ./hipfrac.sqlite)")
+    q = p.add_argument_group("review mode (segmentation QA)")
     q.add_argument("--qa", default=None, metavar="MANIFEST_OR_DB",
                    help="review segmentations: a manifest (.csv, queued into --db first) or a store")
     q.add_argument("--reviewer", default=None, metavar="NAME", help="your name, recorded with every decision "

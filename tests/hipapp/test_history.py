@@ -163,3 +163,18 @@ def test_a_typed_key_is_dropped_for_a_new_patient(phantom):
     s.same_patient = False
     s.load_upload("hip", _scan(phantom, "20261213"), "other.dcm")
     assert h.patient_key == ""
+
+
+def test_the_app_hands_its_store_to_the_patient_and_report_steps(phantom, tmp_path):
+    from hipapp.app import App
+
+    db = str(tmp_path / "s.sqlite")
+    h = PatientHistory(db=db)
+    for date, mass in (("20240305", 60.0), ("20250110", 62.0)):
+        s = _patient(phantom, date, mass)
+        h.record(s, s.assessment())
+    app = App(state=AppState(), demo=False, db=db)
+    assert app.views["patient"].db == db and app.views["report"].db == db
+    app.state.load_upload("hip", _scan(phantom, "20261211"), "today.dcm")
+    assert "2 visits of this patient stored" in app.views["patient"].visits.object
+    assert App(state=AppState(), demo=False).views["patient"].visits.visible is False
