@@ -18,6 +18,8 @@ from .ensemble import EnsembleView
 __all__ = ["StressView", "heatmap_overlay", "heatmap_element", "color_limits", "load_symbols", "mesh_edges_element", "element_von_mises_pa"]
 
 HEATMAP_NAME = "stress-heatmap"
+#: Frame height / width of the stress maps (a proximal femur with its load arrows is about this shape).
+FRAME_ASPECT = 1.1
 _CASE_WORDS = {"subject-specific": "the fall model's impact and joint forces (Fig. 5.6a)",
                "fixed-head": "the fall model's impact force, femoral head fixed (Fig. 5.6b)"}
 CASE_SHORT = {"subject-specific": "fall model loads", "fixed-head": "head fixed"}
@@ -94,11 +96,15 @@ def heatmap_overlay(fe, *, frame_width=460, name=HEATMAP_NAME, edges=True, annot
         clim = (lo, p99)
         edges = mesh_edges_element(fe) if show_edges else empty_path
         polys = []
-        for roi, poly in (fe.mesh.roi_polygons_m or {}).items():
-            p = np.asarray(poly, float) * 1e3
+        rois = {k: np.asarray(v, float) * 1e3 for k, v in (fe.mesh.roi_polygons_m or {}).items()}
+        # the impact arrow comes in laterally: the intertrochanteric name moves a little medially (towards
+        # the neck), clear of the arrow's head
+        medial = (np.sign(rois["neck"].mean(axis=0)[0] - rois["whole"].mean(axis=0)[0])
+                  if "neck" in rois and "whole" in rois else 0.0)
+        for roi, p in rois.items():
             polys += [p, p[:1], [[np.nan, np.nan]]]
             if annotate and roi in ROI_WORDS and roi != "whole":
-                c = p.mean(axis=0)
+                c = p.mean(axis=0) + (np.array([8.0 * medial, 0.0]) if roi == "intertrochanter" else 0.0)
                 labels["x"].append(float(c[0]))
                 labels["y"].append(float(c[1]))
                 labels["text"].append(ROI_WORDS[roi])
@@ -125,7 +131,16 @@ def heatmap_overlay(fe, *, frame_width=460, name=HEATMAP_NAME, edges=True, annot
     pad = 0.3 * max(xs[1] - xs[0], ys[1] - ys[0]) if annotate and fe is not None else 0.0  # room for the arrows
     # y is inverted: ys[1] is the bottom, where the shaft's support label sits below the distal cut
     xs, ys = (xs[0] - pad, xs[1] + pad), (ys[0] - pad / 4, ys[1] + pad / 2)
-    frame_height = int(round(frame_width * (ys[1] - ys[0]) / (xs[1] - xs[0])))
+    # A fixed frame (Bokeh keeps the first figure's size when a DynamicMap sends a new frame size, and
+    # would cut the picture); the ranges grow about their centre so that a millimetre is square.
+    frame_height = int(round(frame_width * FRAME_ASPECT))
+    w, h = xs[1] - xs[0], ys[1] - ys[0]
+    if h / w < FRAME_ASPECT:
+        c, h = 0.5 * (ys[0] + ys[1]), w * FRAME_ASPECT
+        ys = (c - h / 2, c + h / 2)
+    else:
+        c, w = 0.5 * (xs[0] + xs[1]), h / FRAME_ASPECT
+        xs = (c - w / 2, c + w / 2)
     layers = [
         img.opts(cmap="turbo", colorbar=True, invert_yaxis=True, frame_width=frame_width, frame_height=frame_height,
                  xlim=xs, ylim=ys, clim=clim, tools=["hover"], xlabel="x (mm)", ylabel="y (mm)",
@@ -136,8 +151,10 @@ def heatmap_overlay(fe, *, frame_width=460, name=HEATMAP_NAME, edges=True, annot
     ]
     if annotate:
         layers += [
-            hv.Labels(labels, kdims=["x", "y"], vdims=["text"]).opts(text_color="white", text_font_size="10pt",
-                                                                     text_font_style="bold"),
+            # dark words on a light box: a region's name may reach past the bone onto the white background
+            hv.Labels(labels, kdims=["x", "y"], vdims=["text"]).opts(
+                text_color="black", text_font_size="10pt", text_font_style="bold", background_fill_color="white",
+                background_fill_alpha=0.75, border_radius=3),
             hv.Path(arrows or [np.zeros((0, 2))], kdims=["x", "y"]).opts(color="black", line_width=3),
             hv.Points({"x": [a[1][0] for a in arrows], "y": [a[1][1] for a in arrows],
                        "angle": [_arrow_angle(a) for a in arrows]}, kdims=["x", "y"], vdims=["angle"]).opts(
@@ -183,7 +200,9 @@ class StressView(pn.viewable.Viewer):
         self._pipe = hv.streams.Pipe(data=None)
         self._shown = None
         self.dmap = hv.DynamicMap(self._heatmap, streams=[self._pipe])
-        self.plot = pn.pane.HoloViews(self.dmap, min_height=600, css_classes=["hipapp-heatmap"], linked_axes=False)
+        # room for the fixed frame (FRAME_ASPECT x 460 px), the title and the axis labels
+        self.plot = pn.pane.HoloViews(self.dmap, min_height=int(460 * FRAME_ASPECT) + 110, css_classes=["hipapp-heatmap"],
+                                      linked_axes=False)
         self.table = pn.pane.HTML(css_classes=["hipapp-fri-table"], sizing_mode="stretch_width")
         self.caption = pn.pane.HTML("", css_classes=["hipapp-heatmap-caption"], width=560,
                                     styles={"font-size": "0.85em"})
