@@ -200,9 +200,9 @@ class StressView(pn.viewable.Viewer):
         self._pipe = hv.streams.Pipe(data=None)
         self._shown = None
         self.dmap = hv.DynamicMap(self._heatmap, streams=[self._pipe])
-        # room for the fixed frame (FRAME_ASPECT x 460 px), the title and the axis labels
-        self.plot = pn.pane.HoloViews(self.dmap, min_height=int(460 * FRAME_ASPECT) + 110, css_classes=["hipapp-heatmap"],
-                                      linked_axes=False)
+        # no min_height: the figure's fixed frame sizes it (a min_height was given to the figure, which
+        # stretched its frame past the pane and cut the axis off)
+        self.plot = pn.pane.HoloViews(self.dmap, css_classes=["hipapp-heatmap"], linked_axes=False)
         self.table = pn.pane.HTML(css_classes=["hipapp-fri-table"], sizing_mode="stretch_width")
         self.caption = pn.pane.HTML("", css_classes=["hipapp-heatmap-caption"], width=560,
                                     styles={"font-size": "0.85em"})
