@@ -133,6 +133,10 @@ class PatientHistory(param.Parameterized):
         InputError
             No store, an incomplete assessment, or no key to file it under.
         """
+        return self._record(state, assessment)[0]
+
+    def _record(self, state, assessment) -> tuple[Trend, int | None]:
+        """:meth:`record`, and the id of the stored assessment (None when the case was stored already)."""
         if not self.enabled:
             raise InputError("no case store is open: start hipapp with a case store to keep a patient history")
         if not assessment:
@@ -144,12 +148,13 @@ class PatientHistory(param.Parameterized):
             known = key if key is not None else store.patient_key(pid)
             rows = visit_rows(store, known)
             added = not any(r["case_hash"] == assessment.case_hash for r in rows)
+            aid = None
             if added:
-                key, _ = record_assessment(store, assessment, patient_key=key, patient_id=pid)
+                key, aid = record_assessment(store, assessment, patient_key=key, patient_id=pid)
                 rows = visit_rows(store, key)
         if added:
             self.recorded += 1
-        return Trend.from_history(rows, current_case_hash=assessment.case_hash)
+        return Trend.from_history(rows, current_case_hash=assessment.case_hash), aid
 
     def can_record(self, state) -> bool:
         """Whether an export would be filed: a store, and a key or a Patient ID to file it under."""
@@ -164,21 +169,33 @@ class PatientHistory(param.Parameterized):
         :meth:`can_record`; an incomplete assessment is not filed either): the report is written all
         the same, without a trend.
         """
-        filed: list[Trend | None] = []
-        return state.export_report(out_dir, trend_for=self._filer(state, filed)), (filed or [None])[0]
+        return self._filed(state, lambda hook: state.export_report(out_dir, trend_for=hook))
 
     def report_bytes(self, state) -> tuple[dict[str, bytes], Trend | None]:
         """The report files as bytes keyed by suffix ("pdf", "json", "html"), as :meth:`export` writes them."""
-        filed: list[Trend | None] = []
-        return state.report_bytes(trend_for=self._filer(state, filed)), (filed or [None])[0]
+        return self._filed(state, lambda hook: state.report_bytes(trend_for=hook))
 
-    def _filer(self, state, filed: list):
-        """The ``trend_for`` hook of an export: files the assessment when it can; the trend goes to ``filed``."""
+    def _filed(self, state, write):
+        """``write(trend_for)`` with a hook that files the assessment when it can; ``(written, trend)``.
+
+        A visit filed for a report that then could not be written is withdrawn (a visit never stands
+        without its report), and the error goes on.
+        """
+        filed: list[tuple[Trend | None, int | None]] = []
+
         def trend_for(a):
-            filed.append(self.record(state, a) if a and self.can_record(state) else None)
-            return filed[-1]
+            filed.append(self._record(state, a) if a and self.can_record(state) else (None, None))
+            return filed[-1][0]
 
-        return trend_for
+        try:
+            written = write(trend_for)
+        except BaseException:  # whatever stopped the writing (re-raised)
+            if filed and filed[-1][1] is not None:
+                with Store(self.db) as store:
+                    store.withdraw_assessment(filed[-1][1])
+                self.recorded -= 1
+            raise
+        return written, (filed[-1][0] if filed else None)
 
 
 #: One history model per case (AppState): the Patient and Report steps share the typed key and its listing.

@@ -214,9 +214,18 @@ def assess_and_report(patient, *, options, corrections, out, include_identifiers
             warnings.append("fall ensemble not run: the assessment is incomplete")
     stored = trend = None
     if db is not None and a:
-        # stored first: the report's trend is the store's history, this visit included
+        # stored first: the report's trend is the store's history, this visit included (withdrawn again
+        # below if the report cannot be published)
         stored, trend = record_visit(a, db=db, patient_key=patient_key, hip_path=patient.hip)
-    files = write_report(a, out, include_identifiers=include_identifiers, ensemble=ensemble, trend=trend)
+    try:
+        files = write_report(a, out, include_identifiers=include_identifiers, ensemble=ensemble, trend=trend)
+    except BaseException:  # whatever stopped the publishing (re-raised): the visit goes with its report
+        if stored is not None:
+            from hipfrac_core.store import Store
+
+            with Store(db) as store:
+                store.withdraw_assessment(stored["assessment_id"])
+        raise
     body = a.record.get("body") or {}
     summary = {"ok": bool(a), "case_hash": a.case_hash, "failed_step": a.failed_step, "reason": a.reason,
                "route": body.get("route"), "files": {k: str(v) for k, v in files.items()},

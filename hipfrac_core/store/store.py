@@ -54,7 +54,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
 
-from sqlalchemy import insert, select, update
+from sqlalchemy import delete, insert, select, update
 
 from hipfrac_core import __version__
 from hipfrac_core.case import image_fingerprint
@@ -378,6 +378,16 @@ class Store:
                 neck_abmd_g_cm2=None if abmd is None or not math.isfinite(abmd) else float(abmd),
                 software_version=str(soft), visit_date=_date(visit_date, "visit_date"), created_utc=mg.utc_now()))
             return int(res.inserted_primary_key[0])
+
+    def withdraw_assessment(self, assessment_id: int) -> None:
+        """Remove an assessment whose report could not be published (a visit never stands without its report).
+
+        Assessments are the patient's history, not the audit log: only a
+        caller undoing its own just-made :meth:`add_assessment` uses this.
+        """
+        t = self.tables["assessments"]
+        with self.engine.begin() as conn:
+            conn.execute(delete(t).where(t.c.id == int(assessment_id)))
 
     def history(self, patient_key: str) -> list[dict]:
         """A patient's assessments by visit date: id, visit date, case hash, FRIs, loads, neck aBMD."""

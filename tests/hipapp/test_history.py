@@ -178,3 +178,25 @@ def test_the_app_hands_its_store_to_the_patient_and_report_steps(phantom, tmp_pa
     app.state.load_upload("hip", _scan(phantom, "20261211"), "today.dcm")
     assert "2 visits of this patient stored" in app.views["patient"].visits.object
     assert App(state=AppState(), demo=False).views["patient"].visits.visible is False
+
+
+def test_an_export_that_cannot_be_written_files_no_visit(phantom, tmp_path, monkeypatch):
+    import hipapp.state as app_state
+    from hipfrac_core.errors import OutputError
+
+    db = str(tmp_path / "s.sqlite")
+    h = PatientHistory(db=db)
+    s = _patient(phantom, "20250110")
+
+    def full_disk(*args, **kwargs):
+        raise OutputError("cannot write report.pdf: no space left on device")
+
+    monkeypatch.setattr(app_state, "write_report", full_disk)
+    with pytest.raises(OutputError, match="no space left"):
+        h.export(s, str(tmp_path / "r1"))
+    with pytest.raises(OutputError):
+        h.report_bytes(s)
+    assert h.visits_for(s).visits == () and h.recorded == 0
+    monkeypatch.undo()
+    _, trend = h.export(s, str(tmp_path / "r2"))
+    assert len(trend.visits) == 1 and h.recorded == 1

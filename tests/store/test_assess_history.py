@@ -120,3 +120,23 @@ def test_db_without_a_key_for_an_image_without_patient_id_is_refused_before_any_
     err = capsys.readouterr().err
     assert "--patient KEY" in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
     assert not (out / "report.json").exists()
+
+
+def test_a_report_that_cannot_be_published_leaves_no_visit(tmp_path, capsys, monkeypatch):
+    import hipfrac_core.report as report
+    from hipfrac_core.errors import OutputError
+
+    db = tmp_path / "store.sqlite"
+    assert hipfrac([*BASE, "--weight", "62", "--out", str(tmp_path / "r0"), "--db", str(db), "--patient", "P-9",
+                    "--json"]) == 0
+    capsys.readouterr()
+
+    def full_disk(*args, **kwargs):
+        raise OutputError("cannot write report.pdf: no space left on device")
+
+    monkeypatch.setattr(report, "write_report", full_disk)
+    assert hipfrac([*BASE, "--weight", "66", "--out", str(tmp_path / "r1"), "--db", str(db), "--patient", "P-9",
+                    "--json"]) == 2
+    capsys.readouterr()
+    assert hipfrac(["history", "P-9", "--db", str(db), "--json"]) == 0
+    assert len(json.loads(capsys.readouterr().out)["assessments"]) == 1  # only the visit whose report exists
