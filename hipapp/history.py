@@ -25,10 +25,10 @@ from typing import Any
 
 import param
 
-from hipfrac_core.cli.history import record_assessment, visit_rows
 from hipfrac_core.errors import HipfracError, InputError
 from hipfrac_core.report import Trend
 from hipfrac_core.store import Store
+from hipfrac_core.store.visits import record_assessment, visit_rows
 
 __all__ = ["PatientHistory", "HistoryListing", "NO_PATIENT_ID", "history_of"]
 

@@ -92,13 +92,13 @@ from hipfrac_core.body.route import STT_RANGE_M, body_setup
 from hipfrac_core.body.torques import fit_polynomial_trajectory, read_recording
 from hipfrac_core.case import case_hash as _case_hash
 from hipfrac_core.case import image_fingerprint
-from hipfrac_core.cli.history import dicom_patient_id
 from hipfrac_core.demo import demo_patient
 from hipfrac_core.errors import HipfracError, InputError
 from hipfrac_core.femur.geometry import Correction
 from hipfrac_core.imaging.loader import load_image
 from hipfrac_core.pipeline import body_estimate, fe_stage, load_cases, segment_stage
 from hipfrac_core.report import prepare_output_folder, write_report
+from hipfrac_core.store.visits import dicom_patient_id
 
 # The fall ensemble (issue 15) is imported when first computed (scipy.stats, SALib).
 

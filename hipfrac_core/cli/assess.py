@@ -163,9 +163,9 @@ def record_visit(a, *, db, patient_key: str | None, hip_path):
         The patient's visits with this one marked, for the report (its
         section appears with more than one visit).
     """
-    from hipfrac_core.cli.history import dicom_patient_id, record_assessment, visit_rows
     from hipfrac_core.report import Trend
     from hipfrac_core.store import Store
+    from hipfrac_core.store.visits import dicom_patient_id, record_assessment, visit_rows
 
     pid = None
     if patient_key is None:
@@ -283,7 +283,7 @@ def run(args) -> int:
         load_cli_image(args.whole_body, scan_type="whole_body", spacing_mm=args.wb_spacing_mm,
                        role="whole-body image (--whole-body)", spacing_option="--wb-spacing-mm")
     if args.db is not None and args.patient is None:
-        from hipfrac_core.cli.history import dicom_patient_id
+        from hipfrac_core.store.visits import dicom_patient_id
 
         if dicom_patient_id(args.hip) is None:  # refused before the minutes of computing, not after
             raise InputError("--db needs --patient KEY: the hip image has no DICOM Patient ID to derive a "

@@ -3,7 +3,7 @@
 The section is data handed to :func:`hipfrac_core.report.write_report`
 (``trend=``), a :class:`Trend` built by the caller from the case store's
 rows (:meth:`hipfrac_core.store.Store.history`, enriched by
-:func:`hipfrac_core.cli.history.visit_rows`); the report code never opens
+:func:`hipfrac_core.store.visits.visit_rows`); the report code never opens
 the store.  A trend of fewer than two visits is no trend: no section.
 
 Dates.  A report carries no dates of the patient otherwise; the trend shows
