@@ -339,3 +339,16 @@ def test_measurements_are_skipped_for_a_file_that_is_not_the_scan(scans, tmp_pat
     assert "SHA-256 differs" in r["measurements_skipped"] and "SHA-256 differs" in err
     with Store(db) as s:
         assert s.quantities() == []
+
+
+def test_export_cells_never_run_as_spreadsheet_formulas():
+    import csv
+    import io
+
+    text = qa._csv(["comment", "priority", "value"], [
+        {"comment": '=HYPERLINK("http://x","click")', "priority": -0.5, "value": {"head_circle": [1, 2, 3]}},
+        {"comment": "@SUM(A1)", "priority": 0.25, "value": None},
+        {"comment": "motion blur", "priority": 1.0, "value": None}]).decode()
+    rows = list(csv.DictReader(io.StringIO(text)))
+    assert [r["comment"] for r in rows] == ['\'=HYPERLINK("http://x","click")', "'@SUM(A1)", "motion blur"]
+    assert rows[0]["priority"] == "-0.5" and json.loads(rows[0]["value"]) == {"head_circle": [1, 2, 3]}
