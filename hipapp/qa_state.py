@@ -27,6 +27,7 @@ Patients are shown by the store's pseudonymous patient key only.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 from typing import Any
@@ -274,6 +275,11 @@ class ReviewSession(param.Parameterized):
             self._say(refusal_text(exc), "danger")
             return False
         self._done.pop()
+        # the measurements of the decision now in force: an earlier decision of this reviewer's comes back,
+        # and its values must again be this reviewer's latest (the agreement statistics read the latest)
+        mine = [d for d in self.store.decisions(restored.id) if d[2] == self.reviewer]
+        if mine and mine[-1][0] in ("accepted", "corrected"):
+            self._record_measurements(dataclasses.replace(restored, status=mine[-1][0]), mine[-1][1])
         self._images.pop(restored.scan_id, None)
         self.refresh(keep=restored.id)
         if self.item is not None and self.item.id == restored.id:

@@ -268,3 +268,22 @@ def test_the_review_page_without_a_browser(session):
     assert not re.search(r"\bNone\b|Error\b|https?://", text)
     assert session.store.patient_key("QA-STATE-0") not in text  # the key is shortened, the ID never there
     assert "QA-STATE" not in text
+
+
+def test_an_undo_brings_back_the_measurements_of_the_decision_in_force(session):
+    store = session.store
+    item = session.item
+    hc = session.state.current_head_circle()
+    session.state.set_head_circle(hc[0], hc[1], hc[2] + 4)
+    assert session.accept()  # corrected: radius + 2 mm
+    session.open_item(item.id)
+    hc2 = session.state.current_head_circle()
+    session.state.set_head_circle(hc2[0], hc2[1], hc2[2] + 6)
+    assert session.accept()  # corrected again: radius + 5 mm
+    radius = store.measurements("head_radius_mm")[item.segmentation_id]["alice"]
+    assert radius == pytest.approx((hc[2] + 10) * 0.5, abs=0.01)
+    assert session.undo()  # the first correction is in force again ...
+    assert store.open_review(item.id).value["head_circle"][2] == pytest.approx(round(hc[2] + 4, 2))
+    # ... and so are its measurements
+    radius = store.measurements("head_radius_mm")[item.segmentation_id]["alice"]
+    assert radius == pytest.approx((hc[2] + 4) * 0.5, abs=0.01)
