@@ -209,7 +209,7 @@ def open_review_store(qa: str, *, db: str | None, image_root: str | None = None,
         patient_data, scan_files = {}, {}
         if is_manifest:
             from hipfrac_core.cohort.manifest import read_manifest
-            from hipfrac_core.qa.queue import file_sha256, queue_manifest
+            from hipfrac_core.qa.queue import queue_manifest
 
             rows = read_manifest(manifest)
             say(f"hipapp: queueing the hip scans of {len(rows)} patient(s) from {manifest.name} into {label} "
@@ -218,12 +218,9 @@ def open_review_store(qa: str, *, db: str | None, image_root: str | None = None,
             say(f"hipapp: queued {len(run.added)} scan(s), {len(run.skipped)} already in the store, "
                 f"{len(run.refused)} refused")
             patient_data = {store.patient_key(r.patient_id): _patient_data(r) for r in rows}
-            # the review finds each scan by the manifest (the store keeps no path unless asked to)
-            for r in rows:
-                try:
-                    scan_files[(store.patient_key(r.patient_id), file_sha256(r.hip))] = r.hip
-                except OSError:  # refused above, in its own line
-                    continue
+            # the review finds each scan by the manifest (the store keeps no path unless asked to), by the
+            # hashes the queue computed
+            scan_files = {(key, sha): path for key, sha, path in run.scan_files}
             root = image_root or str(manifest.resolve().parent)
         else:
             sqlite = "://" not in target

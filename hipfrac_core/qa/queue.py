@@ -24,14 +24,14 @@ files), so :func:`map_on_dask` is a small equivalent here.
 """
 from __future__ import annotations
 
-import hashlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterator
 
-from hipfrac_core.errors import HipfracError, InputError
+from hipfrac_core.case import file_sha256
+from hipfrac_core.errors import HipfracError, ImageError, InputError
 
-__all__ = ["QueueRun", "file_sha256", "segment_and_flag", "map_on_dask", "queue_manifest"]
+__all__ = ["QueueRun", "segment_and_flag", "map_on_dask", "queue_manifest"]
 
 _REFUSALS = (HipfracError, OSError)
 
@@ -43,28 +43,24 @@ class QueueRun:
     ``added``: (review item id, patient key, manifest patient_id, scan id)
     per queued scan, in manifest order; ``skipped``: manifest patient_ids
     whose scan was already segmented in the store; ``refused``:
-    (patient_id, reason); ``engine``: "in-process" or the Dask cluster.
+    (patient_id, reason); ``engine``: "in-process" or the Dask cluster;
+    ``scan_files``: (patient key, image SHA-256, file path) of every row
+    whose hip file was read (queued or skipped), so a caller finds each
+    scan's file without hashing it again -- paths can hold names, so
+    :meth:`to_dict` leaves them out.
     """
 
     added: tuple[tuple[int, str, str, int], ...] = ()
     skipped: tuple[str, ...] = ()
     refused: tuple[tuple[str, str], ...] = ()
     engine: str = "in-process"
+    scan_files: tuple[tuple[str, str, str], ...] = ()
 
     def to_dict(self) -> dict[str, Any]:
         return {"added": [{"review_item": i, "patient_key": k, "patient_id": p, "scan_id": s}
                           for i, k, p, s in self.added],
                 "skipped": list(self.skipped), "refused": [{"patient_id": p, "reason": r} for p, r in self.refused],
                 "engine": self.engine}
-
-
-def file_sha256(path) -> str:
-    """SHA-256 of a file's bytes (the loader's ``provenance.sha256``)."""
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def segment_and_flag(path: str, *, spacing_mm: float | None = None, neck_abmd: float | None = None) -> dict:
@@ -149,14 +145,18 @@ def queue_manifest(manifest, store, *, workers: int = 2, processes: bool = True,
     # a path can hold a patient's name: scan paths are stored only relative to an image root the user
     # gave the store (an opt-in), never absolute and never by default
     root = store.image_root
-    todo, skipped, refused = [], [], []
+    todo, skipped, refused, files = [], [], [], []
     for row in rows:
         key = store.patient_key(row.patient_id)
         try:
-            sha = file_sha256(row.hip)
+            sha = file_sha256(row.hip)  # the loader's provenance.sha256: the file's bytes
+        except ImageError as e:  # missing, or a folder: the case module says which
+            refused.append((row.patient_id, str(e)))
+            continue
         except OSError as e:
             refused.append((row.patient_id, f"hip image {row.hip!r}: {e.strerror or e}"))
             continue
+        files.append((key, sha, str(row.hip)))
         scan = store.find_scan(key, sha)
         if scan is not None and store.segmentation_ids(scan):
             skipped.append(row.patient_id)
@@ -185,4 +185,4 @@ def queue_manifest(manifest, store, *, workers: int = 2, processes: bool = True,
     if progress is not None:
         for pid, why in refused:
             progress(f"{pid}: refused: {why}")
-    return QueueRun(tuple(added), tuple(skipped), tuple(refused), engine)
+    return QueueRun(tuple(added), tuple(skipped), tuple(refused), engine, tuple(files))

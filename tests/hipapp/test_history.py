@@ -106,14 +106,20 @@ def test_the_gui_finds_the_visits_hipfrac_assess_filed(phantom, tmp_path, capsys
     assert PatientHistory(db=db, patient_key=key).visits_for(s).visits == listing.visits
 
 
-def test_the_patient_step_lists_two_earlier_visits(phantom, tmp_path):
-    from hipapp.views.patient import PatientView
-
+def _two_earlier_visits(phantom, tmp_path) -> str:
+    """A store holding two visits of patient PID (2024-03-05, 2025-01-10); returns its path."""
     db = str(tmp_path / "s.sqlite")
     h = PatientHistory(db=db)
     for date, mass in (("20240305", 60.0), ("20250110", 62.0)):
         s = _patient(phantom, date, mass)
         h.record(s, s.assessment())
+    return db
+
+
+def test_the_patient_step_lists_two_earlier_visits(phantom, tmp_path):
+    from hipapp.views.patient import PatientView
+
+    db = _two_earlier_visits(phantom, tmp_path)
     s = AppState()
     view = PatientView(state=s, db=db)
     assert view.visits.visible and view.patient_key.visible
@@ -168,11 +174,7 @@ def test_a_typed_key_is_dropped_for_a_new_patient(phantom):
 def test_the_app_hands_its_store_to_the_patient_and_report_steps(phantom, tmp_path):
     from hipapp.app import App
 
-    db = str(tmp_path / "s.sqlite")
-    h = PatientHistory(db=db)
-    for date, mass in (("20240305", 60.0), ("20250110", 62.0)):
-        s = _patient(phantom, date, mass)
-        h.record(s, s.assessment())
+    db = _two_earlier_visits(phantom, tmp_path)
     app = App(state=AppState(), demo=False, db=db)
     assert app.views["patient"].db == db and app.views["report"].db == db
     app.state.load_upload("hip", _scan(phantom, "20261211"), "today.dcm")

@@ -4,11 +4,12 @@ from __future__ import annotations
 import pytest
 
 from hipapp.qa_state import ReviewSession, store_label
+from hipfrac_core.case import file_sha256
 from hipfrac_core.cohort.manifest import read_manifest
 from hipfrac_core.errors import InputError
 from hipfrac_core.phantoms.hip import make_hip_phantom
 from hipfrac_core.phantoms.io import write_dicom
-from hipfrac_core.qa.queue import file_sha256, queue_manifest
+from hipfrac_core.qa.queue import queue_manifest
 from hipfrac_core.store import Store
 
 HEADER = "patient_id,hip,sex,height_m,mass_kg\n"

@@ -26,6 +26,7 @@ from pathlib import Path
 
 import pytest
 from sqlalchemy import create_engine, make_url, text
+from sqlalchemy.exc import DBAPIError
 
 PG_SKIP = "PostgreSQL server binaries not found"
 
@@ -97,7 +98,7 @@ def pg_url(pg_server):
                 try:
                     c.execute(text(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)'))
                     break
-                except Exception:  # pragma: no cover - retried
+                except DBAPIError:  # the database is still in use by a closing connection: retried
                     time.sleep(0.2)
         admin.dispose()
 

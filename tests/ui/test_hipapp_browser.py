@@ -64,6 +64,16 @@ _TO_SCREEN = """([name, x, y]) => {
 }"""
 
 
+def mouse_drag(page, sx, sy, dx_px, dy_px, steps=10):
+    """Press at (sx, sy) screen px, move by (dx_px, dy_px) in ``steps`` moves (as a hand does), release."""
+    page.mouse.move(sx, sy)
+    page.mouse.down()
+    for k in range(1, steps + 1):
+        page.mouse.move(sx + dx_px * k / steps, sy + dy_px * k / steps)
+        time.sleep(0.03)
+    page.mouse.up()
+
+
 def test_demo_patient_and_contour_overlay(page, artifacts):
     wait_demo(page)
     hip = text_of(page, ".hipapp-image-hip")
@@ -88,12 +98,7 @@ def test_drag_head_circle_records_correction_and_changes_fri(page, artifacts):
     assert pos is not None, "contour plot view not found"
     sx, sy, px_per_unit = pos
     dx_px, dy_px = 30, 20  # screen pixels
-    page.mouse.move(sx, sy)
-    page.mouse.down()
-    for k in range(1, 11):
-        page.mouse.move(sx + dx_px * k / 10, sy + dy_px * k / 10)
-        time.sleep(0.03)
-    page.mouse.up()
+    mouse_drag(page, sx, sy, dx_px, dy_px)
     page.wait_for_selector(".hipapp-corrections >> text=Head circle", timeout=30_000)
     corr = text_of(page, ".hipapp-corrections")
     m = re.search(r"Head circle \(x, y, r px\): \(([-0-9.]+), ([-0-9.]+), ([-0-9.]+)\)", corr)

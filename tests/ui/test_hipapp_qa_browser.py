@@ -23,7 +23,7 @@ import time
 from pathlib import Path
 
 import pytest
-from test_hipapp_browser import _TO_SCREEN, text_of
+from test_hipapp_browser import _TO_SCREEN, mouse_drag, text_of
 from test_hipapp_clinic import page_text
 
 from hipfrac_core.cli import main as hipfrac
@@ -97,12 +97,7 @@ def drag_head_centre(page, dx_px=14, dy_px=10):
     hx, hy, hr = head_inputs(page)
     wait_handle_at(page, hx, hy)
     sx, sy, px_per_unit = page.evaluate(_TO_SCREEN, ["hip-contour", hx, hy])
-    page.mouse.move(sx, sy)
-    page.mouse.down()
-    for k in range(1, 11):
-        page.mouse.move(sx + dx_px * k / 10, sy + dy_px * k / 10)
-        time.sleep(0.03)
-    page.mouse.up()
+    mouse_drag(page, sx, sy, dx_px, dy_px)
     m = wait_text(page, ".hipapp-corrections", r"Head circle \(x, y, r px\): \(([-0-9.]+), ([-0-9.]+), ([-0-9.]+)\)")
     nx, ny, nr = map(float, m.groups())
     assert nx - hx == pytest.approx(dx_px / px_per_unit, abs=1.5)
