@@ -28,7 +28,6 @@ Patients are shown by the store's pseudonymous patient key only.
 from __future__ import annotations
 
 import dataclasses
-import math
 from pathlib import Path
 from typing import Any
 
@@ -39,7 +38,7 @@ from hipfrac_core.errors import ConflictError, HipfracError, InputError
 from hipfrac_core.femur.overlay import render_overlay
 from hipfrac_core.imaging.loader import load_image
 from hipfrac_core.pipeline import segment_stage
-from hipfrac_core.qa.measure import review_measurements, scan_image
+from hipfrac_core.qa.measure import review_measurements, scan_image, segmentation_corrections
 from hipfrac_core.store import ReviewItem, Store
 
 from .state import AppState, internal_error, refusal_text
@@ -111,18 +110,17 @@ def utc_words(utc: str | None) -> str:
 
 
 def _segmentation_corrections(value) -> dict[str, tuple]:
-    """A decision's value as the segmentation's corrections (and AppState's inputs): head circle, neck region.
+    """A decision's value as AppState's inputs (tuples): :func:`hipfrac_core.qa.measure.segmentation_corrections`.
 
-    >>> _segmentation_corrections({"head_circle": [90, 80.126, 41]})
+    >>> _segmentation_corrections({"head_circle": [90, 80.13, 41]})
     {'head_circle': (90.0, 80.13, 41.0)}
     """
-    value = value if isinstance(value, dict) else {}
     out = {}
-    hc, nr = value.get("head_circle"), value.get("neck_region")
-    if hc is not None and len(hc) == 3 and all(math.isfinite(float(v)) for v in hc):
-        out["head_circle"] = tuple(round(float(v), 2) for v in hc)
-    if nr is not None and len(nr) == 2:
-        out["neck_region"] = tuple(tuple(round(float(v), 2) for v in p) for p in nr)
+    for kind, v in segmentation_corrections(value).items():
+        if kind == "head_circle":
+            out[kind] = tuple(float(c) for c in v)
+        elif kind == "neck_region":
+            out[kind] = tuple(tuple(float(c) for c in p) for p in v)
     return out
 
 
@@ -353,7 +351,10 @@ class ReviewSession(param.Parameterized):
         return self._images[item.scan_id]
 
     def _thumb_key(self, item: ReviewItem):
-        corr = _segmentation_corrections(item.value) if item.status == "corrected" else {}
+        try:
+            corr = _segmentation_corrections(item.value) if item.status == "corrected" else {}
+        except HipfracError:  # a value this hipfrac cannot read: the thumbnail shows the automatic result
+            corr = {}
         return (item.segmentation_id, repr(sorted(corr.items()))), corr
 
     def has_thumbnail(self, item: ReviewItem) -> bool:
@@ -386,7 +387,11 @@ class ReviewSession(param.Parameterized):
             self._clear_image()
             self._say(refusal_text(exc), "warning")
             return
-        corr = _segmentation_corrections(item.value)
+        note = ""
+        try:
+            corr = _segmentation_corrections(item.value)
+        except HipfracError as exc:  # a stored value this hipfrac cannot read: the automatic result, said so
+            corr, note = {}, f"its saved corrections cannot be shown: {refusal_text(exc)}"
         values: dict[str, Any] = {"hip_image": img, "whole_body_image": None, "landmarks": {},
                                   "head_circle": None, "neck_region": None}
         values.update(self.patient_data.get(item.patient_key or "", {}))
@@ -395,7 +400,8 @@ class ReviewSession(param.Parameterized):
             self.state.param.update(**values)
         except Exception as exc:  # a bug in hipfrac: logged, the reviewer told it is one
             self._say(internal_error(exc, during="opening a review item"), "danger")
-        self._say("", "info")
+            return
+        self._say(note, "warning" if note else "info")
 
     def _clear_image(self) -> None:
         self.state.param.update(hip_image=None, whole_body_image=None, head_circle=None, neck_region=None,

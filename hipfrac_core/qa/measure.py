@@ -47,7 +47,7 @@ from hipfrac_core.io_utils import safe_join
 from hipfrac_core.pipeline import LoadCase, fe_stage, segment_stage
 from hipfrac_core.qa.agreement import MEASURED_STATUSES
 
-__all__ = ["QUANTITIES", "REFERENCE_BODY", "REFERENCE_LOAD", "SEGMENTATION_KINDS", "review_measurements",
+__all__ = ["segmentation_corrections", "QUANTITIES", "REFERENCE_BODY", "REFERENCE_LOAD", "SEGMENTATION_KINDS", "review_measurements",
            "reference_load_dict", "scan_image", "record_review_measurements"]
 
 #: The quantities :func:`review_measurements` returns, in this order (``neck_fri`` only with aBMD).
@@ -74,8 +74,14 @@ def reference_load_dict() -> dict[str, Any]:
     return {"name": REFERENCE_LOAD.name, **REFERENCE_LOAD.to_dict(), "reference_body": dict(REFERENCE_BODY)}
 
 
-def _corrections(value: Any) -> dict[str, Any]:
-    """The segmentation corrections of a decision's stored value (None: accept)."""
+def segmentation_corrections(value: Any) -> dict[str, Any]:
+    """The segmentation corrections (kind -> pixels) of a decision's stored value (None: accept).
+
+    Raises InputError for a value that is not a mapping of known kinds.
+
+    >>> segmentation_corrections({"head_circle": [90, 80, 41], "whole_body_landmarks": {}})
+    {'head_circle': [90, 80, 41]}
+    """
     if value is None:
         return {}
     if not isinstance(value, Mapping):
@@ -126,7 +132,7 @@ def review_measurements(image: DXAImage | str | os.PathLike, value: Mapping[str,
         The segmentation fails under these corrections (the message names
         the step and why).
     """
-    corr = _corrections(value)
+    corr = segmentation_corrections(value)
     if not isinstance(image, DXAImage):
         from hipfrac_core.imaging import load_image
 
