@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 
-from hipfrac_core.assessment import AssessOptions, assess
+from hipfrac_core.assessment import AssessOptions, FEOptions, assess
 from hipfrac_core.demo import demo_patient
 from hipfrac_core.report import write_report
 
@@ -24,7 +24,7 @@ def main() -> None:
     ap.add_argument("--element", choices=("p1", "p2"), default="p1")
     args = ap.parse_args()
     patient = demo_patient()
-    opts = AssessOptions(fe_element=args.element)
+    opts = AssessOptions(fe=FEOptions(element=args.element))
     t = time.perf_counter()
     a = assess(patient, options=opts)  # warm-up: imports, caches
     print(f"warm-up (first call, includes imports): {time.perf_counter() - t:.2f} s; ok={bool(a)}")

@@ -83,21 +83,21 @@ from typing import Any, Callable
 import numpy as np
 import param
 
-from hipfrac_core.assessment import AssessOptions, Patient, assess, patient_body_stage, patient_case_inputs
+from hipfrac_core.assessment import AssessOptions, FEOptions, Patient, assess
 from hipfrac_core.body.fall import THESIS_INITIAL_CONDITIONS, TORQUE_MODELS, FallOptions
 from hipfrac_core.body.from_dxa import LANDMARK_NAMES
 from hipfrac_core.body.kinematics import delta
 from hipfrac_core.body.level import BodyLevelOptions
 from hipfrac_core.body.route import STT_RANGE_M, body_setup
 from hipfrac_core.body.torques import fit_polynomial_trajectory, read_recording
-from hipfrac_core.case import case_hash as _case_hash
-from hipfrac_core.case import image_fingerprint
+from hipfrac_core.case import CaseInputs, image_fingerprint
 from hipfrac_core.demo import demo_patient
 from hipfrac_core.errors import HipfracError, InputError
 from hipfrac_core.femur.geometry import Correction
 from hipfrac_core.imaging.loader import load_image
 from hipfrac_core.pipeline import body_estimate, fe_stage, load_cases, segment_stage
 from hipfrac_core.report import prepare_output_folder, write_report
+from hipfrac_core.stages import StageGraph
 from hipfrac_core.store.visits import dicom_patient_id
 
 # The fall ensemble (issue 15) is imported when first computed (scipy.stats, SALib).
@@ -381,6 +381,10 @@ def start_ensemble_process() -> None:
     ensemble_pool().submit(_pool_init)
 
 
+#: Stage results of this process (an interim bridge until AppState asks the core's graph directly).
+_GRAPH = StageGraph(max_entries=64)
+
+
 def _case_ensemble(job, case_hash: str, n: int):
     """(assessment's case hash, EnsembleResult of n falls, its rank correlations) of ``job``; the
     assessment and the FE unit solutions are reused for the same case (in whichever process this runs)."""
@@ -388,7 +392,7 @@ def _case_ensemble(job, case_hash: str, n: int):
 
     hit = _CASE_CONTEXT.get(case_hash)
     if hit is None:
-        a = assess(job.patient, options=job.options, corrections=job.corrections, body=job.stage)
+        a = assess(job.patient, options=job.options, corrections=job.corrections)
         if not a:
             raise InputError("the assessment of this case did not complete")
         hit = (a, EnsembleContext(a))
@@ -1015,8 +1019,8 @@ class AppState(param.Parameterized):
         key = (self._image_key(self.whole_body_image), self.sex, _round_key(self.height_m, 6),
                _round_key(self.mass_kg, 6), _round_key(self._stt_m(), 9), _round_key(lm),
                repr(opts.body_level), None if rec is None else rec.sha256)
-        return self._caches["fall"].get(key, lambda: patient_body_stage(
-            self._patient(), self.whole_body_image, opts, lm, estimate=estimate))
+        return self._caches["fall"].get(key, lambda: _GRAPH.body(
+            CaseInputs(self._patient(), opts, self.core_corrections())))
 
     def body_level_options(self) -> BodyLevelOptions:
         """The fall and impact options of the Fall step (core types, SI units)."""
@@ -1037,7 +1041,7 @@ class AppState(param.Parameterized):
         """
         ens = self.include_ensemble if ensemble is None else ensemble
         kw = {"ensemble_n": int(self.ensemble_n), "ensemble_seed": int(self.ensemble_seed)} if ens else {}
-        return AssessOptions(body_level=self.body_level_options(), fe_element=self.element,
+        return AssessOptions(body_level=self.body_level_options(), fe=FEOptions(element=self.element),
                              include_identifiers=self.include_identifiers, **kw)
 
     @staticmethod
@@ -1082,7 +1086,7 @@ class AppState(param.Parameterized):
             self.element, self.neck_abmd_g_cm2,
         )
         return self._caches["stress"].get(key, lambda: fe_stage(
-            self.hip_image, geometry, load, element=self.element, neck_abmd_g_cm2=self.neck_abmd_g_cm2,
+            self.hip_image, geometry, load, fe=FEOptions(element=self.element), neck_abmd_g_cm2=self.neck_abmd_g_cm2,
             progress=False))
 
     # ---------------------------------------------------------------- results
@@ -1180,7 +1184,7 @@ class AppState(param.Parameterized):
 
     def case_hash(self) -> str:
         """SHA-256 naming this case's inputs, as the report's ``case_hash`` (:mod:`hipfrac_core.case`)."""
-        return _case_hash(patient_case_inputs(self.patient(), self.assess_options(), self.core_corrections()))
+        return CaseInputs(self.patient(), self.assess_options(), self.core_corrections()).hash
 
     def assessment(self):
         """The full assessment (hipfrac_core.assess), reusing the cached body stage.
@@ -1190,9 +1194,7 @@ class AppState(param.Parameterized):
         """
         with self._lock:
             patient = self.patient()
-            est = self._whole_body() if self.whole_body_image is not None else None
-            stage = self._body_stage(self._body_setup(est), est)
-            return assess(patient, options=self.assess_options(), corrections=self.core_corrections(), body=stage)
+            return assess(patient, options=self.assess_options(), corrections=self.core_corrections(), graph=_GRAPH)
 
     def export_report(self, out_dir: str | None = None, *, trend_for: Callable[[Any], Any] | None = None
                       ) -> dict[str, Path]:
@@ -1345,7 +1347,7 @@ class AppState(param.Parameterized):
         """Preview (background only) then the full ensemble of ``job``; each published as it comes."""
         t0 = time.perf_counter()
         try:
-            h = _case_hash(patient_case_inputs(job.patient, job.options, job.corrections))
+            h = CaseInputs(job.patient, job.options, job.corrections).hash
         except HipfracError as exc:
             self._set_ens_status(EnsembleStatus("failed", job.n, message=refusal_text(exc), current=False))
             return

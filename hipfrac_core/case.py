@@ -24,21 +24,31 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
-from typing import Any, Mapping
+from typing import TYPE_CHECKING, Any, Mapping
 
 import numpy as np
 
 from hipfrac_core import __version__
-from hipfrac_core.errors import ImageError
+from hipfrac_core.errors import ImageError, InputError
 from hipfrac_core.imaging.image import DXAImage
 from hipfrac_core.io_utils import to_jsonable
 
-__all__ = ["CASE_HASH_VERSION", "file_sha256", "image_fingerprint", "case_inputs", "case_hash",
+if TYPE_CHECKING:  # the case module stays light: the option classes import the body level
+    from hipfrac_core.femur.geometry import Correction
+    from hipfrac_core.options import AssessOptions
+    from hipfrac_core.patient import Patient
+
+__all__ = ["CaseInputs", "CORRECTION_KINDS", "CASE_HASH_VERSION", "file_sha256", "image_fingerprint", "case_inputs", "case_hash",
            "explain_difference"]
 
 #: Version of the hashing rule itself (changes when the rule changes).
 CASE_HASH_VERSION = 1
+
+#: Manual corrections a case can hold (values in image pixels).
+CORRECTION_KINDS = ("head_circle", "neck_region", "contour", "whole_body_landmarks")
 
 #: The parts of :func:`case_inputs`, in the words a progress line uses.
 _PART_WORDS = {"images": "image", "patient": "patient parameters", "options": "options",
@@ -130,3 +140,85 @@ def explain_difference(old: Mapping[str, Any] | None, new: Mapping[str, Any]) ->
         else:
             why.append(f"{word} changed")
     return "; ".join(why) or "case hash rule changed"
+
+
+@dataclass(frozen=True)
+class CaseInputs:
+    """One case: a patient, the options and the manual corrections -- and the one hash that names them.
+
+    Every front end (``hipfrac assess``, the GUI, the cohort worker, a
+    notebook) builds this object and asks it for :attr:`hash`; no other
+    place assembles case identity.  The hash covers the images (SHA-256 of
+    the files, or of the pixels of an in-memory image), the patient
+    parameters (no identifiers), the model options (the fall ensemble's N,
+    seed and resolved prior included when an ensemble is asked for), the
+    corrections and the software version.
+
+    Parameters
+    ----------
+    patient : Patient
+    options : AssessOptions
+    corrections : tuple of Correction
+        At most one per kind of :data:`CORRECTION_KINDS` (pixels of their image).
+    """
+
+    patient: "Patient"
+    options: "AssessOptions" = field(default=None)  # type: ignore[assignment]
+    corrections: tuple["Correction", ...] = ()
+
+    def __post_init__(self) -> None:
+        from hipfrac_core.femur.geometry import Correction
+        from hipfrac_core.options import AssessOptions
+        from hipfrac_core.patient import Patient
+
+        if not isinstance(self.patient, Patient):
+            raise TypeError(f"a case needs a Patient, got {type(self.patient).__name__}")
+        if self.options is None:
+            object.__setattr__(self, "options", AssessOptions())
+        elif not isinstance(self.options, AssessOptions):
+            raise TypeError(f"a case's options are AssessOptions, got {type(self.options).__name__}")
+        corr = tuple(self.corrections)
+        kinds = []
+        for c in corr:
+            if not isinstance(c, Correction):
+                raise TypeError(f"corrections must be Correction objects, got {type(c).__name__}")
+            if c.kind not in CORRECTION_KINDS:
+                raise InputError(f"unknown correction kind {c.kind!r}; expected one of {', '.join(CORRECTION_KINDS)}")
+            if c.kind in kinds:
+                raise InputError(f"two {c.kind.replace('_', ' ')} corrections in one case; expected at most one")
+            kinds.append(c.kind)
+        object.__setattr__(self, "corrections", corr)
+
+    @cached_property
+    def inputs(self) -> dict:
+        """The canonical inputs (plain JSON, :func:`case_inputs`); image files are hashed once."""
+        p = self.patient
+        return case_inputs(images={"hip": p.hip, "whole_body": p.whole_body}, patient=p.parameters(),
+                           options=self.options.model_options(),
+                           corrections=[{"kind": c.kind, "value": c.value} for c in self.corrections])
+
+    @cached_property
+    def hash(self) -> str:
+        """SHA-256 (hex) naming this case (:func:`case_hash` of :attr:`inputs`)."""
+        return case_hash(self.inputs)
+
+    @property
+    def short_hash(self) -> str:
+        """The first 12 hex digits of :attr:`hash` (folder names, labels)."""
+        return self.hash[:12]
+
+    def correction(self, kind: str) -> Any:
+        """The value of the correction of ``kind``, or None."""
+        for c in self.corrections:
+            if c.kind == kind:
+                return c.value
+        return None
+
+    def corrections_by_kind(self) -> dict[str, Any]:
+        """``kind -> value`` of every correction."""
+        return {c.kind: c.value for c in self.corrections}
+
+    def replace(self, **changes: Any) -> "CaseInputs":
+        """A new case with some fields changed (its hash is computed afresh)."""
+        return CaseInputs(**{"patient": self.patient, "options": self.options, "corrections": self.corrections,
+                             **changes})

@@ -33,6 +33,7 @@ from hipfrac_core.femur.geometry import FemurGeometry
 from hipfrac_core.femur.mesh import FemurMesh
 from hipfrac_core.femur.segmentation import segment_femur
 from hipfrac_core.imaging.image import DXAImage
+from hipfrac_core.options import FEOptions
 from hipfrac_core.tscore import TScore, t_score
 
 __all__ = ["calibrating_abmd", "BodyStage", "FemurStage", "LoadCase", "body_estimate", "body_setup_for", "body_stage", "segment_stage", "load_cases",
@@ -145,7 +146,12 @@ def load_cases(body: BodyStage, *, nonsubject_specific: bool = True) -> dict[str
     lvl = body.level
     out = {"subject_specific": LoadCase(
         "subject_specific", "subject-specific", float(lvl.peak_impact_force_n), float(lvl.joint_force_at_peak_n),
-        "model: peak impact force (Sec. 4.3) and joint force at that instant (Sec. 4.3.3)")}
+        "model: peak impact force (Sec. 4.3) and joint force at that instant (Sec. 4.3.3)"),
+        # Section 6.3.4 / Fig. 6.12: "two simulations are repeated for each subject with the same impact
+        # force", the head loaded by the joint force, then fixed -- the thesis's own comparison of the
+        # boundary conditions, so the model's force with the head fixed is a load case of every report.
+        "fixed_head": LoadCase("fixed_head", "fixed-head", float(lvl.peak_impact_force_n), None,
+                               "model: peak impact force (Sec. 4.3), femoral head fixed (Fig. 5.6b, Fig. 6.12)")}
     if nonsubject_specific:
         out["kroonenberg"] = LoadCase("kroonenberg", "fixed-head", body.empirical["kroonenberg"], None,
                                       "van den Kroonenberg et al., Eq. 6.1 (errata-corrected)")
@@ -158,14 +164,10 @@ def load_cases(body: BodyStage, *, nonsubject_specific: bool = True) -> dict[str
     return out
 
 
-def fe_stage(hip: DXAImage, geometry: FemurGeometry, load: LoadCase, *, element: str = "p1",
-             max_area_mm2: float | None = None, neck_abmd_g_cm2: float | None = None, calibration: Any = None,
-             yield_law: str | None = None, mesh: FemurMesh | None = None, progress: bool | None = None,
-             load_model: str = "uniform") -> FEResult:
-    """FE stress and FRI of one load case (Sections 5.2-5.5).
-
-    ``load_model``: "uniform" tractions in the force direction or a "normal" pressure with the same
-    resultant (Section 5.4; :mod:`hipfrac_core.femur.loads`).
+def fe_stage(hip: DXAImage, geometry: FemurGeometry, load: LoadCase, *, fe: FEOptions | None = None,
+             neck_abmd_g_cm2: float | None = None, calibration: Any = None, mesh: FemurMesh | None = None,
+             progress: bool | None = None) -> FEResult:
+    """FE stress and FRI of one load case (Sections 5.2-5.5) with the case's :class:`~hipfrac_core.options.FEOptions`.
 
     ``neck_abmd_g_cm2`` (a reported neck aBMD, g/cm^2) or ``calibration`` (a
     :class:`~hipfrac_core.femur.calibration.Calibration`) calibrate an
@@ -175,10 +177,11 @@ def fe_stage(hip: DXAImage, geometry: FemurGeometry, load: LoadCase, *, element:
     a calibrated image it is the T-score's value alone (:func:`neck_abmd`),
     never a rescaling of the scanner's own aBMD map.
     """
+    fe = fe if fe is not None else FEOptions()
     return run_femur_fe(hip, geometry, impact_force_n=float(load.impact_force_n), joint_force_n=load.joint_force_n,
-                        case=load.case, element=element, max_area_mm2=max_area_mm2,
-                        neck_abmd_g_cm2=neck_abmd_g_cm2, calibration=calibration, yield_law=yield_law, mesh=mesh,
-                        progress=progress, pressure=load_model)
+                        case=load.case, element=fe.element, max_area_mm2=fe.max_area_mm2,
+                        neck_abmd_g_cm2=neck_abmd_g_cm2, calibration=calibration, yield_law=fe.yield_law, mesh=mesh,
+                        progress=progress, load_model=fe.load_model)
 
 
 def calibrating_abmd(reported_g_cm2: float | None, hip: DXAImage) -> float | None:
@@ -223,29 +226,33 @@ class FemurStage:
 
 
 def femur_stage(hip: DXAImage, body: BodyStage, *, corrections: Mapping[str, Any], side: str | None,
-                element: str, max_area_mm2: float | None, yield_law: str | None, nonsubject_specific: bool,
-                neck_abmd_g_cm2: float | None, tscore_reference: str, tick: Tick = _no_tick,
-                load_model: str = "uniform") -> FemurStage:
-    """Segmentation, then FE for every load case of ``body``, then neck aBMD and T-score."""
+                fe: FEOptions, nonsubject_specific: bool, neck_abmd_g_cm2: float | None, tscore_reference: str,
+                tick: Tick = _no_tick, segment: Callable[..., FemurGeometry] = segment_stage,
+                solve: Callable[..., FEResult] = fe_stage) -> FemurStage:
+    """Segmentation, then FE for every load case of ``body``, then neck aBMD and T-score.
+
+    ``segment`` and ``solve`` have the signatures of :func:`segment_stage` and
+    :func:`fe_stage`; the stage graph (:class:`hipfrac_core.stages.StageGraph`)
+    hands in its memoised ones.
+    """
     warnings: list[str] = []
-    geom = segment_stage(hip, side=side, corrections=corrections)
+    geom = segment(hip, side=side, corrections=corrections)
     tick("segmentation")
     warnings.extend(geom.warnings)
     if not geom:
         return FemurStage(ok=False, geometry=geom, failed_step=f"segmentation: {geom.failed_step}",
                           reason=geom.reason, warnings=tuple(warnings))
     cases = load_cases(body, nonsubject_specific=nonsubject_specific)
-    fe: dict[str, FEResult] = {}
+    results: dict[str, FEResult] = {}
     mesh = None
     for name, load in cases.items():
         try:
-            res = fe_stage(hip, geom, load, element=element, max_area_mm2=max_area_mm2,
-                           neck_abmd_g_cm2=neck_abmd_g_cm2, yield_law=yield_law, mesh=mesh, load_model=load_model)
+            res = solve(hip, geom, load, fe=fe, neck_abmd_g_cm2=neck_abmd_g_cm2, mesh=mesh)
         except CalibrationError as e:
             return FemurStage(ok=False, geometry=geom, loads=cases, failed_step="calibration", reason=str(e),
                               warnings=tuple(warnings))
         mesh = res.mesh
-        fe[name] = res
+        results[name] = res
         warnings.extend(f"FE ({name}): {w}" for w in res.warnings)
         tick(f"fe_{name}")
     abmd, src = neck_abmd(neck_abmd_g_cm2, hip, geom)
@@ -261,4 +268,5 @@ def femur_stage(hip: DXAImage, body: BodyStage, *, corrections: Mapping[str, Any
     else:
         warnings.append("no T-score: the hip image is not calibrated and no neck aBMD was reported")
     bmd = {"neck_abmd_g_cm2": abmd, "source": src, "t_score": None if ts is None else ts.to_dict()}
-    return FemurStage(ok=True, geometry=geom, fe=fe, loads=cases, bmd=bmd, tscore=ts, warnings=tuple(warnings))
+    return FemurStage(ok=True, geometry=geom, fe=results, loads=cases, bmd=bmd, tscore=ts,
+                      warnings=tuple(warnings))

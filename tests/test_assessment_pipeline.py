@@ -5,7 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from hipfrac_core.assessment import Assessment, AssessOptions, Patient, assess, patient_body_stage
+from hipfrac_core.assessment import Assessment, AssessOptions, FEOptions, Patient, assess
+from hipfrac_core.case import CaseInputs
+from hipfrac_core.stages import StageGraph
 from hipfrac_core.body.route import BodyRoute
 from hipfrac_core.demo import demo_patient
 from hipfrac_core.femur.geometry import Correction
@@ -19,7 +21,7 @@ def demo():
 def test_demo_assessment_is_complete(demo):
     assert demo, (demo.failed_step, demo.reason)
     rec = demo.record
-    assert set(rec["fe"]) == {"subject_specific", "kroonenberg", "yoshikawa"}
+    assert set(rec["fe"]) == {"subject_specific", "fixed_head", "kroonenberg", "yoshikawa"}
     for case, fe in rec["fe"].items():
         assert set(fe["fri"]) == {"neck", "intertrochanter", "subtrochanter", "whole"}
         assert all(math.isfinite(v) and v > 0 for v in fe["fri"].values()), case
@@ -72,29 +74,32 @@ def test_deidentified_dict_has_no_paths_or_ids(demo):
         Assessment.from_dict(d).rerun()
 
 
-def test_cached_body_level_and_head_circle_correction(demo):
-    g = demo.geometry
+def test_stage_graph_reruns_only_the_stages_whose_inputs_changed(demo):
+    """A head-circle correction re-runs the femur level only; any body input re-runs the body level."""
+    graph = StageGraph()
+    first = assess(demo.patient, graph=graph)
+    assert graph.computed() == ["image", "image", "whole_body", "body", "segmentation"] + ["fe"] * len(first.fe)
+    g = first.geometry
     cx, cy = g.head_center_px
     r = g.head_radius_px * 0.97
     corr = (Correction("head_circle", [cx + 1.0, cy, r]),)
-    b = assess(demo.patient, corrections=corr, body=demo.body)
+    b = assess(demo.patient, corrections=corr, graph=graph)
     assert b, b.reason
+    assert graph.computed() == ["segmentation"] + ["fe"] * len(b.fe)  # the body level came from the graph
     assert b.geometry.head_radius_px == pytest.approx(r)
     assert b.record["corrections"][0]["kind"] == "head_circle"
     assert b.record["body_level"] == demo.record["body_level"]
     assert set(b.record["fe"]) == set(demo.record["fe"])  # still the whole-body route: no regression case
     assert b.case_hash != demo.case_hash  # a correction is an input of the case
-    # a body level computed for other inputs is refused, whichever input differs
-    for other in (demo.patient.replace(mass_kg=80.0), demo.patient.replace(stt_m=0.030),
-                  demo.patient.replace(whole_body=None)):
-        with pytest.raises(ValueError, match="cached body level belongs to other inputs"):
-            assess(other, body=demo.body)
+    # any input of the body level re-runs it (never the kept one of another patient)
     from hipfrac_core.body.fall import FallOptions
     from hipfrac_core.body.level import BodyLevelOptions
 
-    with pytest.raises(ValueError, match="cached body level belongs to other inputs"):
-        assess(demo.patient, body=demo.body,
-               options=AssessOptions(body_level=BodyLevelOptions(fall=FallOptions(alpha_deg=20.0))))
+    for other, opts in ((demo.patient.replace(mass_kg=80.0), None), (demo.patient.replace(stt_m=0.030), None),
+                        (demo.patient, AssessOptions(body_level=BodyLevelOptions(fall=FallOptions(alpha_deg=20.0))))):
+        c = assess(other, options=opts, graph=graph)
+        assert "body" in graph.computed()
+        assert c.record["body_level"] != demo.record["body_level"]
     with pytest.raises(ValueError, match="unknown correction kind"):
         assess(demo.patient, corrections=(Correction("head", [1, 2, 3]),))
 
@@ -103,7 +108,7 @@ def test_without_whole_body_the_regression_route_is_reported():
     p = demo_patient().replace(whole_body=None, stt_m=0.040)
     a = assess(p, options=AssessOptions(nonsubject_specific=False))
     assert a, a.reason
-    assert set(a.record["fe"]) == {"subject_specific", "regression"}
+    assert set(a.record["fe"]) == {"subject_specific", "fixed_head", "regression"}
     # Eq. (6.3): F[kN] = 0.811 BH^0.261 BW^0.769 / STT^0.504 (BH m, BW kg, STT mm)
     f = 1e3 * 0.811 * p.height_m**0.261 * p.mass_kg**0.769 / 40.0**0.504
     assert a.record["fe"]["regression"]["impact_force_N"] == pytest.approx(f, rel=1e-3)
@@ -132,7 +137,7 @@ def test_uncalibrated_image_without_reported_abmd_is_falsy(demo):
                               scan_type="hip", side=img.side)
     a = assess(demo.patient.replace(hip=rel, neck_abmd_g_cm2=None))
     assert not a and a.failed_step == "calibration" and a.reason
-    ok = assess(demo.patient.replace(hip=rel), body=demo.body)  # reported aBMD calibrates it
+    ok = assess(demo.patient.replace(hip=rel))  # reported aBMD calibrates it
     assert ok, ok.reason
 
 
@@ -141,7 +146,7 @@ def test_failed_segmentation_is_falsy_and_says_why(demo, tmp_path):
 
     noise = DXAImage.from_array(np.random.default_rng(0).random((200, 200)) * 0.05, spacing_mm=0.5,
                                 intensity="areal_bmd_g_cm2", scan_type="hip", side="left")
-    a = assess(demo.patient.replace(hip=noise), body=demo.body)
+    a = assess(demo.patient.replace(hip=noise))
     assert not a and a.failed_step.startswith("segmentation") and a.reason
     assert a.record["fe"] == {} and a.record["status"]["ok"] is False
     # a failed assessment still gives a valid report that says what failed
@@ -153,35 +158,34 @@ def test_failed_segmentation_is_falsy_and_says_why(demo, tmp_path):
 
 def test_case_hash_is_the_inputs(demo, tmp_path):
     """Same inputs -> same hash (path or loaded image alike); any changed input -> a new hash."""
-    from hipfrac_core.assessment import patient_case_inputs
     from hipfrac_core.case import case_hash
 
     p, o = demo.patient, demo.options
-    h = case_hash(patient_case_inputs(p, o))
+    h = CaseInputs(p, o).hash
     assert h == demo.case_hash
     # the loaded images stand for the same files
-    assert case_hash(patient_case_inputs(p.replace(hip=demo.hip_image, whole_body=demo.whole_body_image), o)) == h
+    assert CaseInputs(p.replace(hip=demo.hip_image, whole_body=demo.whole_body_image), o).hash == h
     # identifiers are not inputs
-    assert case_hash(patient_case_inputs(p.replace(patient_id="someone-else"), o)) == h
-    assert case_hash(patient_case_inputs(p, AssessOptions(include_identifiers=True))) == h
+    assert CaseInputs(p.replace(patient_id="someone-else"), o).hash == h
+    assert CaseInputs(p, AssessOptions(include_identifiers=True)).hash == h
     changed = [p.replace(mass_kg=p.mass_kg + 0.1), p.replace(age_years=71.0), p.replace(stt_m=0.031),
                p.replace(neck_abmd_g_cm2=0.9), p.replace(whole_body=None)]
-    hashes = {case_hash(patient_case_inputs(q, o)) for q in changed}
+    hashes = {CaseInputs(q, o).hash for q in changed}
     assert h not in hashes and len(hashes) == len(changed)
-    assert case_hash(patient_case_inputs(p, AssessOptions(fe_element="p2"))) != h
-    assert case_hash(patient_case_inputs(p, o, (Correction("head_circle", [1.0, 2.0, 3.0]),))) != h
+    assert CaseInputs(p, AssessOptions(fe=FEOptions(element="p2"))).hash != h
+    assert CaseInputs(p, o, (Correction("head_circle", [1.0, 2.0, 3.0]),)).hash != h
     # a file with one changed byte is another image
     data = bytearray(open(p.hip, "rb").read())
     data[-1] ^= 1
     (tmp_path / "hip.dcm").write_bytes(bytes(data))
-    assert case_hash(patient_case_inputs(p.replace(hip=tmp_path / "hip.dcm"), o)) != h
+    assert CaseInputs(p.replace(hip=tmp_path / "hip.dcm"), o).hash != h
 
 
 def test_one_body_rule_measured_stt_is_noted_on_every_route(demo):
     """A measured STT replaces the estimate and is recorded, for a whole-body and a de Leva body alike."""
     for wb in (demo.whole_body_image, None):
         p = demo.patient.replace(stt_m=0.030, whole_body=wb)
-        b = patient_body_stage(p, wb, AssessOptions())
+        b = StageGraph().body(CaseInputs(p, AssessOptions()))
         assert b.setup.body.stt_m == pytest.approx(0.030) and b.setup.stt_source == "measured"
         assert any("measured" in n and "30.0 mm" in n for n in b.setup.body.notes)
         assert not any(n.startswith("STT assumed") for n in b.setup.body.notes)
@@ -209,7 +213,7 @@ def test_options_with_body_level_survive_json():
 
     o = AssessOptions(body_level=BodyLevelOptions(fall=FallOptions(alpha_deg=12.0, kappa_deg=5.0), kc_source="bmi",
                                                   stiffness_n_per_m=3.0e4, damping_n_s_per_m=700.0),
-                      fe_element="p2", tscore_reference="nhanes3-total-hip")
+                      fe=FEOptions(element="p2"), tscore_reference="nhanes3-total-hip")
     d = json.loads(json.dumps(to_jsonable(o.to_dict())))
     assert d["body_level"]["value"]["stiffness_N_per_m"] == 3.0e4  # one suffix spelling in JSON
     back = AssessOptions.from_dict(d)
@@ -233,20 +237,20 @@ def test_a_fall_that_never_lands_is_falsy(demo, tmp_path):
 def test_normal_pressure_load_model_reaches_the_fe(demo):
     """--load-model normal: the FE of every case uses the normal pressure (Section 5.4); it changes the
     subject-specific neck FRI (the joint force no longer bends the neck, docs/model.md §8) and the case hash."""
-    a = assess(demo.patient, options=AssessOptions(fe_load_model="normal"), body=None)
+    a = assess(demo.patient, options=AssessOptions(fe=FEOptions(load_model="normal")))
     assert a, a.reason
     assert a.options.model_options()["fe_load_model"] == "normal" and a.case_hash != demo.case_hash
     assert a.fri()["neck"] != pytest.approx(demo.fri()["neck"], rel=1e-3)
     assert a.record["body_level"] == demo.record["body_level"]  # only the femur level changed
-    with pytest.raises(ValueError, match="fe_load_model must be 'uniform' or 'normal'"):
-        AssessOptions(fe_load_model="pressure")
+    with pytest.raises(ValueError, match="load model must be 'uniform' or 'normal'"):
+        FEOptions(load_model="pressure")
 
 
 def test_reported_abmd_calibrates_only_an_uncalibrated_image(demo):
     """A calibrated (aBMD) hip image is not rescaled by the reported neck aBMD: the FE is the same with or
     without it, and the reported value gives the T-score (issue 13: the demo was scaled x1.025)."""
     assert demo.hip_image.intensity == "areal_bmd_g_cm2"
-    without = assess(demo.patient.replace(neck_abmd_g_cm2=None), body=None)
+    without = assess(demo.patient.replace(neck_abmd_g_cm2=None))
     assert without.fri() == pytest.approx(demo.fri(), rel=1e-12)
     assert demo.record["bmd"]["neck_abmd_g_cm2"] == pytest.approx(demo.patient.neck_abmd_g_cm2)
     assert without.record["bmd"]["source"].startswith("mean over the neck ROI")

@@ -30,13 +30,14 @@ from typing import Any
 
 from hipfrac_core.body.segments import BodySegments, from_de_leva
 from hipfrac_core.errors import BodyParameterError
+from hipfrac_core.limits import RANGES
 
 __all__ = ["BodyRoute", "BodySetup", "body_setup", "with_measurements", "fixed_setup", "check_stt_m", "STT_RANGE_M"]
 
 #: Accepted measured STT, m.  Trochanteric soft tissue is some 8-45 mm in
 #: Robinovitch's data and up to ~100 mm in obesity; below 2 mm the value
 #: was almost certainly given in metres or cm, above 150 mm in the wrong unit.
-STT_RANGE_M = (0.002, 0.150)
+STT_RANGE_M = RANGES["stt_m"].bounds
 
 
 class BodyRoute(str, enum.Enum):

@@ -91,10 +91,10 @@ def add_option_arguments(p) -> None:
 
 
 def options_from_args(args, **extra):
-    from hipfrac_core.assessment import AssessOptions
+    from hipfrac_core.options import AssessOptions, FEOptions
 
-    return AssessOptions(fe_element=args.element, fe_max_area_mm2=args.max_area, fe_load_model=args.load_model,
-                         nonsubject_specific=not args.no_nonsubject_specific, **extra)
+    fe = FEOptions(element=args.element, max_area_mm2=args.max_area, load_model=args.load_model)
+    return AssessOptions(fe=fe, nonsubject_specific=not args.no_nonsubject_specific, **extra)
 
 
 def ensemble_options_from_args(args) -> dict:

@@ -44,7 +44,7 @@ def options_for_row(row: ManifestRow, options=None):
 
 
 def row_case_inputs(row: ManifestRow, options=None, corrections=()) -> dict:
-    """The case inputs of a row (:func:`~hipfrac_core.assessment.patient_case_inputs`), hashing files only.
+    """The case inputs of a row (:attr:`~hipfrac_core.case.CaseInputs.inputs`), hashing files only.
 
     ``corrections``: the manual corrections the row will be assessed with
     (a corrected review's, :mod:`hipfrac_core.cohort.reviews`).
@@ -58,7 +58,7 @@ def row_case_inputs(row: ManifestRow, options=None, corrections=()) -> dict:
         Other inputs that cannot be used (a parameter out of range, an
         unreadable file).
     """
-    from hipfrac_core.assessment import patient_case_inputs
+    from hipfrac_core.case import CaseInputs
 
     for role in _IMAGE_ROLES:
         path = getattr(row, role)
@@ -66,7 +66,7 @@ def row_case_inputs(row: ManifestRow, options=None, corrections=()) -> dict:
         if path is not None and not os.path.isfile(path):
             raise ImageError(f"{role.replace('_', '-')} image {str(path)!r} (manifest column {role!r}) "
                              "does not exist or is not a file; expected a DXA image file")
-    return patient_case_inputs(patient_from_row(row), options_for_row(row, options), tuple(corrections))
+    return CaseInputs(patient_from_row(row), options_for_row(row, options), tuple(corrections)).inputs
 
 
 def cohort_row(assessment) -> dict:

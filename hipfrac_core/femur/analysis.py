@@ -156,7 +156,7 @@ def run_femur_fe(image: DXAImage, geometry: FemurGeometry, *, impact_force_n: fl
                  max_area_mm2: float | None = None, neck_abmd_g_cm2: float | None = None, calibration=None,
                  yield_law=None, thickness_rule: str = "equivalent-circle", thickness_m: float | None = None,
                  abmd_floor_g_cm2: float = material.ABMD_FLOOR_G_CM2, mesh: FemurMesh | None = None,
-                 progress: bool | None = None, pressure: str = "uniform",
+                 progress: bool | None = None, load_model: str = "uniform",
                  direction_angle_deg: float = 0.0) -> FEResult:
     """Run the 2-D DXA finite-element model of a sideways fall (Sections 5.2-5.5).
 
@@ -190,7 +190,7 @@ def run_femur_fe(image: DXAImage, geometry: FemurGeometry, *, impact_force_n: fl
     progress : bool, optional
         Show a progress bar; default: for meshes of at least
         :data:`PROGRESS_MIN_ELEMENTS` elements.
-    pressure : {"uniform", "normal"}
+    load_model : {"uniform", "normal"}
         Load model of the surfaces (:mod:`hipfrac_core.femur.loads`):
         "uniform" (default) a traction of fixed direction, resultant exactly
         the force; "normal" a pressure normal to the surface with the same
@@ -204,9 +204,9 @@ def run_femur_fe(image: DXAImage, geometry: FemurGeometry, *, impact_force_n: fl
         raise InputError(f"case must be one of {loads.CASES}, got {case!r}")
     if element not in fem.ELEMENTS:
         raise InputError(f"element must be one of {fem.ELEMENTS}, got {element!r}")
-    if pressure not in loads.PRESSURES:
-        raise InputError(f"pressure must be one of {loads.PRESSURES}, got {pressure!r}")
-    if pressure == "normal" and element != "p1":
+    if load_model not in loads.LOAD_MODELS:
+        raise InputError(f"the load model must be one of {loads.LOAD_MODELS}, got {load_model!r}")
+    if load_model == "normal" and element != "p1":
         raise InputError("the normal-pressure load is implemented for P1 elements only (element='p1')")
     if not (isinstance(direction_angle_deg, numbers.Real) and np.isfinite(direction_angle_deg)
             and abs(float(direction_angle_deg)) < 90.0):
@@ -266,7 +266,7 @@ def run_femur_fe(image: DXAImage, geometry: FemurGeometry, *, impact_force_n: fl
     setup = loads.sideways_fall_loads(model, mesh, case=case, impact_force_n=impact_force_n,
                                       joint_force_n=joint_force_n, lateral_direction=geometry.lateral_direction,
                                       thickness_m=thickness_m, direction_angle_deg=float(direction_angle_deg),
-                                      pressure=pressure)
+                                      load_model=load_model)
     st.done("loads")
     sol = fem.solve_linear(K, setup.f, setup.fixed_dofs)
     st.done("solve")

@@ -33,7 +33,7 @@ set-ups of Courtney et al. 1994, 10 deg, and Keyak et al. 2001, 0-30 deg).
 0 (default) is the thesis's medial force.  Being linear, the load vector of
 a force (Fx, Fy) is Fx f_x + Fy f_y with :func:`unit_load_vectors`.
 
-Normal pressure (``pressure="normal"``, P1 only; default ``"uniform"``, the
+Normal pressure (``load_model="normal"``, P1 only; default ``"uniform"``, the
 traction above): a pressure normal to the surface over the contact arc,
 p(s) = p0 max(0, n_in(s) . e) -- the contact of a rigid plane pushing along
 e, zero where the surface faces away -- with n_in the inward normal of each
@@ -56,11 +56,11 @@ from hipfrac_core.errors import InputError
 from hipfrac_core.femur.fem import PlaneStressModel, traction_load
 from hipfrac_core.femur.mesh import FemurMesh
 
-__all__ = ["CASES", "PRESSURES", "LoadSetup", "force_to_traction_pa", "sideways_fall_loads", "fall_directions",
+__all__ = ["CASES", "LOAD_MODELS", "LoadSetup", "force_to_traction_pa", "sideways_fall_loads", "fall_directions",
            "unit_load_vectors", "fixed_dofs", "normal_pressure_tractions"]
 
 CASES = ("subject-specific", "fixed-head")
-PRESSURES = ("uniform", "normal")
+LOAD_MODELS = ("uniform", "normal")
 
 
 def force_to_traction_pa(force_n: float, length_m: float, thickness_m: float) -> float:
@@ -88,7 +88,7 @@ class LoadSetup:
     forces_n: dict
     traction_pa: dict
     surface_length_m: dict
-    pressure: str = "uniform"
+    load_model: str = "uniform"
     residual_tangential_n: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
@@ -99,8 +99,8 @@ class LoadSetup:
             "surface_length_mm": {k: v * 1e3 for k, v in self.surface_length_m.items()},
             "constraints": ("distal: u=0" if self.case == "subject-specific"
                             else "distal: u=0; head: u_x=0 (image horizontal)"),
-            **({"pressure": self.pressure, "residual_tangential_N": dict(self.residual_tangential_n)}
-               if self.pressure != "uniform" else {}),
+            **({"load_model": self.load_model, "residual_tangential_N": dict(self.residual_tangential_n)}
+               if self.load_model != "uniform" else {}),
         }
 
 
@@ -248,19 +248,19 @@ def normal_pressure_tractions(mesh: FemurMesh, surface: str, force_n, *, thickne
 def sideways_fall_loads(model: PlaneStressModel, mesh: FemurMesh, *, case: str, impact_force_n: float,
                         joint_force_n: float | None, lateral_direction, thickness_m: float,
                         closed_form_p1: bool = True, direction_angle_deg: float = 0.0,
-                        pressure: str = "uniform") -> LoadSetup:
+                        load_model: str = "uniform") -> LoadSetup:
     """Loads and constraints of ``case`` (see module docstring); forces in N.
 
     For P1 the consistent loads and constrained dofs are formed directly from
     the boundary edges (``closed_form_p1``, faster); otherwise through
     scikit-fem facet bases.  Both give the same vector (tested).
     ``direction_angle_deg`` turns both forces (module docstring; 0 = medial).
-    ``pressure``: "uniform" (traction of fixed direction, the default) or
+    ``load_model``: "uniform" (traction of fixed direction, the default) or
     "normal" (normal pressure with the prescribed resultant, P1 only).
     """
-    if pressure not in ("uniform", "normal"):
-        raise InputError(f"pressure must be 'uniform' or 'normal', got {pressure!r}")
-    if pressure == "normal" and model.element != "p1":
+    if load_model not in ("uniform", "normal"):
+        raise InputError(f"the load model must be 'uniform' or 'normal', got {load_model!r}")
+    if load_model == "normal" and model.element != "p1":
         raise InputError("the normal-pressure load is implemented for P1 elements only")
     if case not in CASES:
         raise InputError(f"case must be one of {CASES}, got {case!r}")
@@ -285,7 +285,7 @@ def sideways_fall_loads(model: PlaneStressModel, mesh: FemurMesh, *, case: str, 
     for surf, F in forces.items():
         p = force_to_traction_pa(np.linalg.norm(F), lengths[surf], thickness_m)
         traction[surf] = p
-        if pressure == "normal":
+        if load_model == "normal":
             T, residual[surf] = normal_pressure_tractions(mesh, surf, F, thickness_m=thickness_m)
             traction[surf] = float(np.max(np.linalg.norm(T, axis=1)))  # peak pressure, Pa
             f += _p1_edge_load(model.n_dofs, mesh.nodes_m, mesh.boundary[surf], T, thickness_m)
@@ -304,5 +304,5 @@ def sideways_fall_loads(model: PlaneStressModel, mesh: FemurMesh, *, case: str, 
         if case == "fixed-head":
             fixed.append(model.dofs_on(facets["head"], (0,)))
     return LoadSetup(case=case, f=f, fixed_dofs=np.unique(np.concatenate(fixed)), forces_n=forces,
-                     traction_pa=traction, surface_length_m=lengths, pressure=pressure,
+                     traction_pa=traction, surface_length_m=lengths, load_model=load_model,
                      residual_tangential_n=residual)

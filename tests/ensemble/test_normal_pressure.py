@@ -19,7 +19,7 @@ def test_resultant_is_the_prescribed_force_and_the_traction_is_normal(setup, ang
     kw = dict(case="subject-specific", impact_force_n=3000.0, joint_force_n=2000.0,
               lateral_direction=a.geometry.lateral_direction, thickness_m=fe.thickness_m, direction_angle_deg=angle)
     uni = loads.sideways_fall_loads(model, fe.mesh, **kw)
-    nor = loads.sideways_fall_loads(model, fe.mesh, pressure="normal", **kw)
+    nor = loads.sideways_fall_loads(model, fe.mesh, load_model="normal", **kw)
     np.testing.assert_allclose(model.resultant(nor.f)[:2], model.resultant(uni.f)[:2], rtol=1e-10, atol=1e-9)
     for surf, F in nor.forces_n.items():
         T, resid = loads.normal_pressure_tractions(fe.mesh, surf, F, thickness_m=fe.thickness_m)
@@ -29,8 +29,8 @@ def test_resultant_is_the_prescribed_force_and_the_traction_is_normal(setup, ang
         assert np.all(np.sum(T * n, axis=1) >= 0)
         assert resid < 1e-9 * np.linalg.norm(F) and nor.residual_tangential_n[surf] == resid
     d = nor.to_dict()
-    assert d["pressure"] == "normal" and set(d["residual_tangential_N"]) == {"trochanter", "head"}
-    assert "pressure" not in uni.to_dict()  # the default FE JSON is unchanged
+    assert d["load_model"] == "normal" and set(d["residual_tangential_N"]) == {"trochanter", "head"}
+    assert "load_model" not in uni.to_dict()  # the default FE JSON is unchanged
 
 
 def test_normal_pressure_fe_is_in_equilibrium(setup):
@@ -38,7 +38,7 @@ def test_normal_pressure_fe_is_in_equilibrium(setup):
     K = fem.stiffness_matrix(model, fe.youngs_modulus_pa, nu=material.POISSON_RATIO, thickness_m=fe.thickness_m)
     s = loads.sideways_fall_loads(model, fe.mesh, case="subject-specific", impact_force_n=3000.0, joint_force_n=2000.0,
                                   lateral_direction=a.geometry.lateral_direction, thickness_m=fe.thickness_m,
-                                  pressure="normal")
+                                  load_model="normal")
     sol = fem.solve_linear(K, s.f, s.fixed_dofs)
     np.testing.assert_allclose(model.resultant(sol.reactions)[:2], -model.resultant(s.f)[:2], atol=1e-6)
 
@@ -65,4 +65,4 @@ def test_p2_is_refused(setup):
     m2 = fem.build_model(fe.mesh.nodes_m, fe.mesh.triangles, element="p2")
     with pytest.raises(InputError, match="P1"):
         loads.sideways_fall_loads(m2, fe.mesh, case="fixed-head", impact_force_n=1.0, joint_force_n=None,
-                                  lateral_direction=(1, 0), thickness_m=0.02, pressure="normal")
+                                  lateral_direction=(1, 0), thickness_m=0.02, load_model="normal")
