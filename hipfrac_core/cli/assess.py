@@ -13,8 +13,11 @@ seed and the resolved prior are options of the case
 enter its hash.  A prior file that cannot be used is refused before anything
 is computed (exit 2, one line).
 
-Patient history (issue 14): ``--db DB [--patient KEY]`` adds a complete
-assessment to the patient's record in the case store (:func:`record_visit`)
+The steps are :func:`hipfrac_core.use_case.run_case`'s (the one use case).
+A folder holding another case's report is refused unless ``--replace``.
+
+Patient history (issue 14): ``--db DB [--patient KEY]`` files a complete
+assessment in the patient's record in the case store once per case hash
 before the report is written, and the report then has a "Trend over visits"
 section (neck aBMD g/cm^2, T-score, neck FRI, impact force N by visit date)
 when the store holds more than one visit of the patient
@@ -144,125 +147,61 @@ def register(sub) -> None:
                    help="pseudonymous patient key in the store (default: a keyed hash of the DICOM Patient ID; "
                         "the ID itself is never stored)")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder for the report files")
+    p.add_argument("--replace", action="store_true",
+                   help="replace a report of another case in --out (without it such a folder is refused)")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.set_defaults(func=run)
 
 
-def record_visit(a, *, db, patient_key: str | None, hip_path):
-    """Add an assessment to its patient's record in the case store.
-
-    The key is ``patient_key``, else a keyed hash (the store's salt) of the
-    hip file's DICOM Patient ID; the ID itself is not stored.
-
-    Returns
-    -------
-    stored : dict
-        ``{"patient_key", "assessment_id", "visits"}`` (``visits``: how many
-        the store now holds for the patient).
-    trend : Trend
-        The patient's visits with this one marked, for the report (its
-        section appears with more than one visit).
-    """
-    from hipfrac_core.report import Trend
-    from hipfrac_core.store import Store
-    from hipfrac_core.store.visits import dicom_patient_id, record_assessment, visit_rows
-
-    pid = None
-    if patient_key is None:
-        pid = dicom_patient_id(hip_path)
-        if pid is None:
-            raise InputError("--db needs --patient KEY: the hip image has no DICOM Patient ID to derive a "
-                             "pseudonymous key from")
-    with Store(db) as store:
-        key, aid = record_assessment(store, a, patient_key=patient_key, patient_id=pid)
-        rows = visit_rows(store, key)
-    trend = Trend.from_history(rows, current_case_hash=a.case_hash)
-    return {"patient_key": key, "assessment_id": aid, "visits": len(trend.visits)}, trend
-
-
 def assess_and_report(patient, *, options, corrections, out, include_identifiers: bool, as_json: bool,
-                      sensitivity: bool = False, db=None, patient_key: str | None = None) -> int:
-    """Run :func:`~hipfrac_core.assessment.assess`, write the report into ``out``, print the summary.
+                      sensitivity: bool = False, db=None, patient_key: str | None = None,
+                      replace: bool = False) -> int:
+    """Run the one use case (:func:`hipfrac_core.use_case.run_case`) and print its summary; the exit code.
 
-    ``out`` must have been checked with :func:`hipfrac_core.report.prepare_output_folder`
-    before anything was computed.  With ``db`` a complete assessment is
-    added to the patient's record first (:func:`record_visit`) and the
-    report gets the trend of the patient's visits.  With ``options.ensemble_n`` the fall
-    ensemble runs too (:func:`run_case_ensemble`; ``sensitivity`` adds the
-    Sobol' indices and the measurement uncertainty).  Returns the exit code:
-    0, or 1 when a step of the assessment failed (the report says which and
-    why; no ensemble is run then).
+    Returns 0, or 1 when a step of the assessment failed (the report says
+    which and why; no ensemble is run then).
     """
     import sys
-    import time
 
-    from hipfrac_core.assessment import assess
-    from hipfrac_core.report import write_report
+    from hipfrac_core.case import CaseInputs
+    from hipfrac_core.use_case import run_case
 
-    a = assess(patient, options=options, corrections=corrections)
-    warnings = list(a.warnings)
-    ensemble = None
-    timing = dict(a.timing_s)
-    if options.ensemble_n is not None:
-        if a:
-            t0 = time.perf_counter()
-            from hipfrac_core.ensemble.case import run_case_ensemble
-
-            ensemble = run_case_ensemble(a, sensitivity=sensitivity)
-            timing["ensemble"] = time.perf_counter() - t0
-        else:
-            warnings.append("fall ensemble not run: the assessment is incomplete")
-    stored = trend = None
-    if db is not None and a:
-        # stored first: the report's trend is the store's history, this visit included (withdrawn again
-        # below if the report cannot be published)
-        stored, trend = record_visit(a, db=db, patient_key=patient_key, hip_path=patient.hip)
-    try:
-        files = write_report(a, out, include_identifiers=include_identifiers, ensemble=ensemble, trend=trend)
-    except BaseException:  # whatever stopped the publishing (re-raised): the visit goes with its report
-        if stored is not None:
-            from hipfrac_core.store import Store
-
-            with Store(db) as store:
-                store.withdraw_assessment(stored["assessment_id"])
-        raise
-    body = a.record.get("body") or {}
-    summary = {"ok": bool(a), "case_hash": a.case_hash, "failed_step": a.failed_step, "reason": a.reason,
-               "route": body.get("route"), "files": {k: str(v) for k, v in files.items()},
-               "fri": {case: a.fri(case) for case in a.record.get("fe", {})},
-               "body_level": a.record.get("body_level"), "bmd": a.record.get("bmd"),
-               **({"ensemble": ensemble} if options.ensemble_n is not None else {}),
-               **({"store": stored} if stored is not None else {}),
-               "warnings": warnings, "timing_s": timing}
+    case = CaseInputs(patient, options, tuple(corrections))
+    run = run_case(case, out=out, sensitivity=sensitivity, include_identifiers=include_identifiers,
+                   replace=replace, db=db, patient_key=patient_key)
+    a, summary = run.assessment, run.to_dict()
     if as_json:
         emit_json(summary)
-    else:
-        print(f"report written to {out}: " + ", ".join(p.name for p in files.values()), file=sys.stderr)
-        print(f"case {a.case_hash}")
-        if stored is not None:
-            print(f"added to the record of patient {stored['patient_key']} in {db} "
-                  f"({stored['visits']} visit(s) stored)")
-        if body.get("route_label"):
-            print(f"body: {body['route_label']}")
-        for case, fri in summary["fri"].items():
-            print(f"FRI {case}: " + ", ".join(f"{k} {v:.3f}" for k, v in fri.items()))
-        if ensemble:
-            for case, by_roi in ensemble["load_cases"].items():
-                s = by_roi["neck"]
-                q = s["fri_quantiles"]
-                print(f"ensemble of {ensemble['n']} falls, {case}, neck: median FRI {q['50']:.3f} "
-                      f"(5-95 %: {q['5']:.3f}-{q['95']:.3f}), FRI > 1 in {100 * s['p_fri_gt_1']:.1f} "
-                      f"+- {100 * s['p_fri_gt_1_se']:.1f} % of the simulated falls (not a fracture probability)")
-        for w in warnings:
-            print(f"warning: {w}", file=sys.stderr)
-        if not a:
-            print(f"assessment incomplete: {a.failed_step}: {a.reason}", file=sys.stderr)
-    return 0 if a else 1
+        return 0 if run else 1
+    print(f"report written to {run.out}: " + ", ".join(p.name for p in run.files.values()), file=sys.stderr)
+    print(f"case {run.case_hash}")
+    if run.visit is not None:
+        what = "added to" if run.visit["new"] else "already in"
+        print(f"{what} the record of patient {run.visit['patient_key']} in the case store "
+              f"({run.visit['visits']} visit(s) stored)")
+    body = a.record.get("body") or {}
+    if body.get("route_label"):
+        print(f"body: {body['route_label']}")
+    for case_name, fri in summary["fri"].items():
+        print(f"FRI {case_name}: " + ", ".join(f"{k} {v:.3f}" for k, v in fri.items()))
+    ens = run.ensemble
+    if ens:
+        for case_name, by_roi in ens["load_cases"].items():
+            s = by_roi["neck"]
+            q = s["fri_quantiles"]
+            print(f"ensemble of {ens['n']} falls, {case_name}, neck: median FRI {q['50']:.3f} "
+                  f"(5-95 %: {q['5']:.3f}-{q['95']:.3f}), FRI > 1 in {100 * s['p_fri_gt_1']:.1f} "
+                  f"+- {100 * s['p_fri_gt_1_se']:.1f} % of the simulated falls (not a fracture probability)")
+    for w in run.warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    if not a:
+        print(f"assessment incomplete: {a.failed_step}: {a.reason}", file=sys.stderr)
+    return 0 if run else 1
 
 
 def run(args) -> int:
-    from hipfrac_core.assessment import Patient
     from hipfrac_core.femur.geometry import Correction
+    from hipfrac_core.patient import Patient
     from hipfrac_core.report import prepare_output_folder
 
     corrections = ()
@@ -274,7 +213,7 @@ def run(args) -> int:
     options = options_from_args(args, hip_spacing_mm=args.hip_spacing_mm, whole_body_spacing_mm=args.wb_spacing_mm,
                                 include_identifiers=bool(args.include_identifiers),
                                 **ensemble_options_from_args(args))  # a bad prior is refused here, before work
-    out = prepare_output_folder(args.out)
+    out = prepare_output_folder(args.out)  # checked again with the case hash by run_case
     # Read both images before computing anything: a refusal then names the image and its option
     # (assess() reads them again; a DICOM header and pixels take milliseconds).
     load_cli_image(args.hip, scan_type="hip", spacing_mm=args.hip_spacing_mm, role="hip image (--hip)",
@@ -290,4 +229,5 @@ def run(args) -> int:
                              "pseudonymous key from")
     return assess_and_report(patient, options=options, corrections=corrections, out=out,
                              include_identifiers=bool(args.include_identifiers), as_json=args.json,
-                             sensitivity=bool(args.sensitivity), db=args.db, patient_key=args.patient)
+                             sensitivity=bool(args.sensitivity), db=args.db, patient_key=args.patient,
+                             replace=bool(args.replace))

@@ -22,21 +22,41 @@ the history (:mod:`hipfrac_core.report.trend`).
 """
 from __future__ import annotations
 
+import datetime as _dt
 import json
 from functools import lru_cache
 from importlib import resources
 from pathlib import Path
 
-from hipfrac_core.errors import InputError
+from hipfrac_core.errors import InputError, OutputError
 from hipfrac_core.io_utils import safe_join, to_jsonable
 from hipfrac_core.report.publish import check_target, publish_folder
-from hipfrac_core.report.report_set import is_report_file, read_report_set, sibling_digests
+from hipfrac_core.report.report_set import case_hash_of, is_report_file, read_report_set, sibling_digests
 from hipfrac_core.report.trend import Trend
 
 __all__ = ["write_report", "build_report_dict", "validate_report", "load_schema", "prepare_output_folder",
-           "read_report_set", "REPORT_FILES", "Trend"]
+           "read_report_set", "default_report_folder", "REPORT_FILES", "REPORTS_ROOT_NAME", "Trend"]
 
 REPORT_FILES = {"json": "report.json", "pdf": "report.pdf", "html": "report.html"}
+#: The folder (in the user's home) under which :func:`default_report_folder` puts one folder per case.
+REPORTS_ROOT_NAME = "hipfrac-reports"
+
+
+def default_report_folder(case_hash: str, *, root: str | Path | None = None,
+                          date: _dt.date | None = None) -> Path:
+    """The default folder of a case's report: ``~/hipfrac-reports/<YYYY-MM-DD>-<first 12 hex of the case hash>``.
+
+    One folder per case, so the reports of two patients (or of one patient's
+    corrected case) never replace each other.
+
+    >>> default_report_folder("0123456789abcdef" * 4, root="/r", date=_dt.date(2026, 12, 20)).as_posix()
+    '/r/2026-12-20-0123456789ab'
+    """
+    if not case_hash:
+        raise InputError("a report folder is named by the case hash; expected the case hash of an assessment")
+    base = Path(root) if root is not None else Path.home() / REPORTS_ROOT_NAME
+    day = date if date is not None else _dt.date.today()
+    return base / f"{day.isoformat()}-{case_hash[:12]}"
 
 
 def _expected() -> str:
@@ -92,13 +112,16 @@ def build_report_dict(assessment, *, include_identifiers: bool = False, files=()
     return rep
 
 
-def prepare_output_folder(out_dir) -> Path:
+def prepare_output_folder(out_dir, *, case_hash: str | None = None, replace: bool = False) -> Path:
     """Check, before any computing starts, that a report set can be published into ``out_dir``.
 
     ``out_dir`` must be absent (its parent writable, or creatable), an empty
     folder, or a folder holding only an earlier hipfrac report set; not a
     file, a loop of symbolic links, a path through a file or a mount point.
-    :func:`write_report` checks the same again when it publishes.
+    With ``case_hash``, an earlier report set of *another* case is refused
+    too (naming both cases) unless ``replace``: one case's report never
+    silently replaces another's.  :func:`write_report` checks the same again
+    when it publishes.
 
     Returns
     -------
@@ -110,11 +133,22 @@ def prepare_output_folder(out_dir) -> Path:
     OutputError
         One line saying what is wrong with the folder.
     """
-    return check_target(out_dir, recognise=is_report_file, expected=_expected()).path
+    path = check_target(out_dir, recognise=is_report_file, expected=_expected()).path
+    if case_hash and not replace:
+        try:
+            data = (path / REPORT_FILES["json"]).read_bytes() if (path / REPORT_FILES["json"]).is_file() else None
+        except OSError:
+            data = None
+        other = case_hash_of("json", data) if data is not None else None
+        if other and other != case_hash:
+            raise OutputError(f"{str(out_dir)!r} holds the report of another case ({other[:12]}...); this case is "
+                              f"{case_hash[:12]}...: choose another folder, or choose to replace that report")
+    return path
 
 
 def write_report(assessment, out_dir, *, include_identifiers: bool = False,
-                 formats=("json", "pdf", "html"), ensemble=None, trend: Trend | None = None) -> dict[str, Path]:
+                 formats=("json", "pdf", "html"), ensemble=None, trend: Trend | None = None,
+                 replace: bool = False) -> dict[str, Path]:
     """Publish report.json / report.pdf / report.html for ``assessment`` as the contents of ``out_dir``.
 
     Everything is rendered in memory first; then the files replace the
@@ -123,7 +157,8 @@ def write_report(assessment, out_dir, *, include_identifiers: bool = False,
     ``ensemble`` (see :func:`build_report_dict`) adds the fall-ensemble
     section to the PDF and HTML and ``ensemble`` to report.json; ``trend``
     (see :func:`build_report_dict`) the "Trend over visits" section and
-    ``trend``, when it has more than one visit.
+    ``trend``, when it has more than one visit.  A folder holding another
+    case's report is refused unless ``replace`` (:func:`prepare_output_folder`).
 
     Returns
     -------
@@ -147,7 +182,7 @@ def write_report(assessment, out_dir, *, include_identifiers: bool = False,
     for f in formats:
         safe_join(out, REPORT_FILES[f])  # a name that would leave the folder is refused before any work
     # refuse a folder that cannot take the set before the (slow) rendering
-    prepare_output_folder(out)
+    prepare_output_folder(out, case_hash=getattr(assessment, "case_hash", None), replace=replace)
     rep = build_report_dict(assessment, include_identifiers=include_identifiers,
                             files=[REPORT_FILES[f] for f in formats], ensemble=ensemble, trend=trend)
     rep = to_jsonable(rep)

@@ -36,6 +36,7 @@ REPORT_CROP_MARGIN_MM = 10.0
 
 CASE_LABELS = {
     "subject_specific": "Subject-specific",
+    "fixed_head": "Femoral head fixed (model's impact force, Fig. 6.12)",
     "kroonenberg": "Non-subject-specific 1 (Kroonenberg)",
     "yoshikawa": "Non-subject-specific 2 (Yoshikawa)",
     "regression": "Regression Eq. 6.3/6.4",

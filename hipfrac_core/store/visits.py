@@ -7,8 +7,10 @@ way.  Units: neck aBMD g/cm^2, T-score SD, forces N; dates YYYY-MM-DD.
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
+from typing import Any
 
-__all__ = ["dicom_patient_id", "visit_rows", "record_assessment"]
+__all__ = ["dicom_patient_id", "visit_rows", "record_assessment", "file_visit", "FiledVisit"]
 
 
 def dicom_patient_id(source) -> str | None:
@@ -66,15 +68,41 @@ def visit_rows(store, patient_key: str) -> list[dict]:
     return out
 
 
-def record_assessment(store, a, *, patient_key: str | None = None, patient_id: str | None = None) -> tuple[str, int]:
-    """Add assessment ``a`` (its hip scan, its visit date) to a patient's record; return ``(key, assessment id)``.
+@dataclass(frozen=True)
+class FiledVisit:
+    """A visit in the case store: the patient's key, the stored assessment's id, whether this call added it."""
+
+    patient_key: str
+    assessment_id: int
+    new: bool
+    visits: int
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"patient_key": self.patient_key, "assessment_id": self.assessment_id, "new": self.new,
+                "visits": self.visits}
+
+
+def file_visit(store, a, *, patient_key: str | None = None, patient_id: str | None = None) -> FiledVisit:
+    """File assessment ``a`` in its patient's record once per case hash (the same inputs are one visit).
 
     The patient is ``patient_key``, else the keyed hash of ``patient_id``
     (the DICOM Patient ID; not stored, :meth:`Store.add_patient`).  The visit
-    date is the hip scan's acquisition date (None when it has none).  Shared
-    by ``hipfrac assess --db`` and the GUI's export.
+    date is the hip scan's acquisition date (None when it has none).  When the
+    patient's record already holds an assessment with ``a.case_hash`` that one
+    is returned with ``new=False`` and nothing is written.
     """
     key = store.add_patient(patient_key) if patient_key is not None else store.add_patient(patient_id=patient_id)
+    rows = store.history(key)
+    for r in rows:
+        if r["case_hash"] == a.case_hash:
+            return FiledVisit(key, int(r["id"]), False, len(rows))
     scan = store.add_scan(key, a.hip_image)
     date = (a.hip_image.provenance.details or {}).get("acquisition_date")
-    return key, store.add_assessment(a, patient_key=key, scan_id=scan, visit_date=date)
+    aid = store.add_assessment(a, patient_key=key, scan_id=scan, visit_date=date)
+    return FiledVisit(key, aid, True, len(rows) + 1)
+
+
+def record_assessment(store, a, *, patient_key: str | None = None, patient_id: str | None = None) -> tuple[str, int]:
+    """``(key, assessment id)`` of :func:`file_visit` (kept for callers that need no more)."""
+    v = file_visit(store, a, patient_key=patient_key, patient_id=patient_id)
+    return v.patient_key, v.assessment_id

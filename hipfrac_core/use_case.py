@@ -1,0 +1,229 @@
+"""The one use case of hipfrac: a case in, its assessment, ensemble, report and visit out.
+
+    CaseInputs --assess--> Assessment --(ensemble_n)--> ensemble --(db)--> visit --(out)--> report set
+                                                                              \\____ withdrawn if publishing fails
+
+:func:`run_case` is what ``hipfrac assess`` (and ``demo``), the GUI's report
+export and the cohort worker call; none of them composes these steps itself.
+The order is fixed here once:
+
+1. refuse what cannot be used before any computing: the output folder (a
+   file, a foreign folder, or another case's report unless ``replace``) and
+   the store's patient key (a hip scan without a DICOM Patient ID and no key);
+2. assess through the stage graph (a GUI session hands in its own graph, so
+   nothing is computed twice);
+3. the fall ensemble when the case's options ask for one -- a precomputed
+   ensemble is used only if it carries this case's hash;
+4. file the visit in the case store, once per case hash (the trend of the
+   report includes it);
+5. publish the report set; if that fails, a visit filed by step 4 is
+   withdrawn, so a visit never stands without its report.
+
+Every result (:class:`CaseRun`) carries the case hash of the inputs it was
+computed from.
+"""
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Callable, Mapping
+
+from hipfrac_core.case import CaseInputs
+from hipfrac_core.errors import InputError
+
+if TYPE_CHECKING:
+    from hipfrac_core.assessment import Assessment
+    from hipfrac_core.report.trend import Trend
+    from hipfrac_core.stages import StageGraph
+
+__all__ = ["CaseRun", "run_case", "case_ensemble"]
+
+
+@dataclass(frozen=True)
+class CaseRun:
+    """What :func:`run_case` did for one case (frozen; falsy when the assessment is incomplete).
+
+    Attributes
+    ----------
+    case_hash : str
+        SHA-256 of the case's inputs; the assessment, the ensemble, the visit
+        and the report files all belong to it.
+    assessment : Assessment
+    ensemble : dict or None
+        The report's ``ensemble`` object (its own ``case_hash`` equals this one).
+    files : dict of str to Path
+        Published report files by format ("json", "pdf", "html"); empty without ``out``.
+    out : Path or None
+        The report folder.
+    visit : dict or None
+        ``patient_key``, ``assessment_id``, ``new`` (False: the case was filed
+        already) and ``visits`` (how many the store holds for the patient).
+    warnings : tuple of str
+    timing_s : dict of str to float
+        Seconds per step.
+    """
+
+    case_hash: str
+    assessment: "Assessment"
+    ensemble: Mapping[str, Any] | None = None
+    files: Mapping[str, Path] = field(default_factory=dict)
+    out: Path | None = None
+    visit: Mapping[str, Any] | None = None
+    warnings: tuple[str, ...] = ()
+    timing_s: Mapping[str, float] = field(default_factory=dict)
+
+    def __bool__(self) -> bool:
+        return bool(self.assessment)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The summary ``hipfrac assess --json`` prints (SI units; no identifiers, no paths but the files')."""
+        a = self.assessment
+        rec = a.record
+        body = rec.get("body") or {}
+        return {"ok": bool(a), "case_hash": self.case_hash, "failed_step": a.failed_step, "reason": a.reason,
+                "route": body.get("route"), "files": {k: str(v) for k, v in self.files.items()},
+                "fri": {case: a.fri(case) for case in rec.get("fe", {})},
+                "body_level": rec.get("body_level"), "bmd": rec.get("bmd"),
+                **({"ensemble": dict(self.ensemble)} if self.ensemble is not None else {}),
+                **({"store": dict(self.visit)} if self.visit is not None else {}),
+                "warnings": list(self.warnings), "timing_s": dict(self.timing_s)}
+
+
+def case_ensemble(a: "Assessment", *, graph: "StageGraph | None" = None, sensitivity: bool = False
+                  ) -> dict | None:
+    """The ``ensemble`` object of a complete assessment whose options ask for one (None otherwise).
+
+    Computed by :func:`hipfrac_core.ensemble.run_case_ensemble` with the
+    case's N, seed, prior and FE options, memoised in ``graph`` on the case
+    hash (and ``sensitivity``).
+    """
+    if a.options.ensemble_n is None or not a:
+        return None
+    from hipfrac_core.ensemble.case import run_case_ensemble  # scipy.stats, SALib: only when asked for
+
+    if graph is None:
+        return run_case_ensemble(a, sensitivity=sensitivity)
+    return graph.memo("ensemble", {"case": a.case_hash, "sensitivity": bool(sensitivity)},
+                      lambda: run_case_ensemble(a, sensitivity=sensitivity))
+
+
+def _patient_id_for_store(case: CaseInputs, patient_key: str | None, patient_id: str | None) -> str | None:
+    """The DICOM Patient ID the store's key is derived from, or None when a key was given; refused when neither."""
+    if patient_key is not None:
+        return None
+    if patient_id:
+        return patient_id
+    from hipfrac_core.store.visits import dicom_patient_id
+
+    hip = case.patient.hip
+    src = hip if isinstance(hip, (str, os.PathLike)) else None
+    pid = dicom_patient_id(src) if src is not None else None
+    if pid is None:
+        raise InputError("filing a visit needs a patient key (--patient KEY): the hip image has no DICOM "
+                         "Patient ID to derive a pseudonymous key from")
+    return pid
+
+
+def run_case(case: CaseInputs, *, out: str | os.PathLike | None = None, graph: "StageGraph | None" = None,
+             ensemble: Mapping[str, Any] | None = None, sensitivity: bool = False,
+             include_identifiers: bool = False, replace: bool = False, db: str | None = None,
+             patient_key: str | None = None, patient_id: str | None = None,
+             before_publish: Callable[["Assessment"], None] | None = None) -> CaseRun:
+    """Assess a case, run its ensemble, file its visit and publish its report (module doc for the order).
+
+    Parameters
+    ----------
+    case : CaseInputs
+    out : path, optional
+        Report folder (created); None writes no report (a cohort keeps its own records).
+    graph : StageGraph, optional
+        The stage memo (the GUI's session graph); default a fresh one.
+    ensemble : dict, optional
+        A fall ensemble computed earlier (the GUI's background one); used only
+        when its ``case_hash`` is this case's, else computed again.
+    sensitivity : bool
+        With the ensemble: Sobol' indices and the measurement uncertainty.
+    include_identifiers : bool
+        Put the DICOM identifiers into the report (off: de-identified).
+    replace : bool
+        Replace a report of another case in ``out`` (off: refused, naming both).
+    db : str, optional
+        Case store (SQLite path or database URL) to file the visit in.
+    patient_key, patient_id : str, optional
+        The store's pseudonymous key, or the Patient ID it is derived from
+        (default: the hip scan's DICOM Patient ID).
+    before_publish : callable, optional
+        Called with the assessment after computing and before anything is
+        filed or written (a test's fault injection, a GUI's progress line).
+
+    Returns
+    -------
+    CaseRun
+
+    Raises
+    ------
+    HipfracError
+        Inputs, output folder or store key that cannot be used -- before any computing.
+    """
+    from hipfrac_core.assessment import assess
+    from hipfrac_core.stages import StageGraph
+
+    if not isinstance(case, CaseInputs):
+        raise TypeError(f"run_case needs CaseInputs, got {type(case).__name__}")
+    folder = None
+    if out is not None:
+        from hipfrac_core.report import prepare_output_folder
+
+        folder = prepare_output_folder(out, case_hash=case.hash, replace=replace)
+    pid = _patient_id_for_store(case, patient_key, patient_id) if db is not None else None
+    graph = graph if graph is not None else StageGraph()
+    a = assess(case, graph=graph)
+    timing = dict(a.timing_s)
+    warnings = list(a.warnings)
+    ens = None
+    if case.options.ensemble_n is not None:
+        if not a:
+            warnings.append("fall ensemble not run: the assessment is incomplete")
+        elif ensemble is not None and ensemble.get("case_hash") == a.case_hash and not sensitivity:
+            ens = dict(ensemble)
+        else:
+            t0 = time.perf_counter()
+            ens = case_ensemble(a, graph=graph, sensitivity=sensitivity)
+            timing["ensemble"] = time.perf_counter() - t0
+    if before_publish is not None:
+        before_publish(a)
+    visit = trend = None
+    if db is not None and a:
+        visit, trend = _file(a, db=db, patient_key=patient_key, patient_id=pid)
+    files: dict[str, Path] = {}
+    if folder is not None:
+        from hipfrac_core.report import write_report
+
+        try:
+            files = dict(write_report(a, folder, include_identifiers=include_identifiers, ensemble=ens, trend=trend,
+                                      replace=replace))
+        except BaseException:  # whatever stopped the publishing (re-raised): the visit goes with its report
+            if visit is not None and visit["new"]:
+                from hipfrac_core.store import Store
+
+                with Store(db) as store:
+                    store.withdraw_assessment(visit["assessment_id"])
+            raise
+    return CaseRun(case_hash=a.case_hash, assessment=a, ensemble=ens, files=files, out=folder, visit=visit,
+                   warnings=tuple(dict.fromkeys(warnings)), timing_s=timing)
+
+
+def _file(a: "Assessment", *, db: str, patient_key: str | None, patient_id: str | None
+          ) -> tuple[dict[str, Any], "Trend"]:
+    """File the visit once per case hash; the visit and the patient's trend (this visit marked)."""
+    from hipfrac_core.report import Trend
+    from hipfrac_core.store import Store
+    from hipfrac_core.store.visits import file_visit, visit_rows
+
+    with Store(db) as store:
+        v = file_visit(store, a, patient_key=patient_key, patient_id=patient_id)
+        rows = visit_rows(store, v.patient_key)
+    trend = Trend.from_history(rows, current_case_hash=a.case_hash)
+    return {**v.to_dict(), "visits": len(trend.visits)}, trend
