@@ -35,7 +35,7 @@ def test_hipfrac_demo_writes_the_three_files(tmp_path, capsys):
     out = json.loads(capsys.readouterr().out)
     assert rc == 0 and out["ok"] is True
     assert sorted(p.name for p in tmp_path.iterdir()) == ["report.html", "report.json", "report.pdf"]
-    assert set(out["fri"]) == {"subject_specific", "kroonenberg", "yoshikawa"}
+    assert set(out["fri"]) == {"subject_specific", "fixed_head", "kroonenberg", "yoshikawa"}
     # the summary names the case, and it is the report's case
     report = json.loads((tmp_path / "report.json").read_text())
     assert len(out["case_hash"]) == 64 and out["case_hash"] == report["case_hash"]

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import dataclasses
 import os
-import time
 
 from hipfrac_core.cohort.manifest import ManifestRow, patient_from_row
 from hipfrac_core.errors import AssessmentFailed, ImageError
@@ -117,48 +116,34 @@ def ensemble_columns(ensemble: dict) -> dict:
     return row
 
 
-def run_row_ensemble(assessment) -> dict:
-    """The fall ensemble of a successful assessment whose options ask for one (``ensemble_n``).
-
-    :func:`hipfrac_core.ensemble.run_ensemble` with the case's N, seed and
-    prior (the options are in the case hash, so a changed N, seed or prior
-    re-runs the patient); returns ``EnsembleResult.to_dict()``.
-    """
-    from hipfrac_core.ensemble import FallPrior, run_ensemble
-
-    o = assessment.options
-    prior = FallPrior.from_dict(o.fall_prior) if o.fall_prior is not None else None
-    res = run_ensemble(assessment, n=int(o.ensemble_n), prior=prior, seed=int(o.ensemble_seed))
-    return res.to_dict()
-
-
 def assess_manifest_row(row: ManifestRow, options=None, *, include_paths: bool = False, corrections=()) -> dict:
-    """Assess one manifest row; raises :class:`AssessmentFailed` when a step fails.
+    """Assess one manifest row through the one use case; raises :class:`AssessmentFailed` when a step fails.
 
-    ``corrections``: :class:`~hipfrac_core.femur.geometry.Correction` objects
-    (a corrected segmentation review's, pixels of the hip image) passed to
-    :func:`~hipfrac_core.assessment.assess`; they are in the record's
-    ``corrections`` and its case hash.
+    :func:`hipfrac_core.use_case.run_case` without a report folder or store
+    (the runner keeps the records and files the visits in the client, where
+    the store is open).  ``corrections``: :class:`~hipfrac_core.femur.geometry.Correction`
+    objects (a corrected segmentation review's, pixels of the hip image);
+    they are in the record's ``corrections`` and its case hash.
 
-    With ``options.ensemble_n`` the patient's fall ensemble is also run
-    (:func:`run_row_ensemble`): its columns (:func:`ensemble_columns`) join
-    the row and its ``to_dict()`` the record as ``ensemble``.
+    With ``options.ensemble_n`` the patient's fall ensemble is also run: its
+    columns (:func:`ensemble_columns`) join the row and its object the record
+    as ``ensemble``.
 
     The record holds the patient ID (it names the file) but no image paths
     unless ``include_paths`` (the runner stores the manifest's paths relative
     to its folder).
     """
-    from hipfrac_core.assessment import assess
+    from hipfrac_core.case import CaseInputs
+    from hipfrac_core.use_case import run_case
 
-    a = assess(patient_from_row(row), options=options_for_row(row, options), corrections=tuple(corrections))
+    run = run_case(CaseInputs(patient_from_row(row), options_for_row(row, options), tuple(corrections)))
+    a = run.assessment
     if not a:
         raise AssessmentFailed(f"{a.failed_step}: {a.reason}")
     flat = cohort_row(a)
     record = a.to_dict(include_identifiers=True, include_paths=include_paths)
-    if a.options.ensemble_n is not None:
-        t0 = time.perf_counter()
-        ens = run_row_ensemble(a)
-        flat.update(ensemble_columns(ens))
-        flat["time_ensemble_s"] = time.perf_counter() - t0
-        record["ensemble"] = ens
+    if run.ensemble is not None:
+        flat.update(ensemble_columns(dict(run.ensemble)))
+        flat["time_ensemble_s"] = run.timing_s.get("ensemble")
+        record["ensemble"] = dict(run.ensemble)
     return {"row": flat, "record": record}

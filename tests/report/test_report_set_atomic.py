@@ -87,7 +87,7 @@ def _cli(b_hip: Path, out: Path) -> list[str]:
     head = [str(script)] if script.exists() else [sys.executable, "-c",
                                                    "import sys; from hipfrac_core.cli import main; sys.exit(main())"]
     return head + ["assess", "--hip", str(b_hip), "--sex", B_PARAMS["sex"], "--height", str(B_PARAMS["height_m"]),
-                   "--weight", str(B_PARAMS["mass_kg"]), "--out", str(out)]
+                   "--weight", str(B_PARAMS["mass_kg"]), "--out", str(out), "--replace"]
 
 
 def _staged_count(parent: Path, pid: int) -> int:
@@ -212,11 +212,31 @@ def test_sigkill_at_any_step_leaves_old_or_new_set(a_set, b_hip, b_assessment, t
 
 # --- refusals: the output folder is the report's, nobody else's ------------------------------------------
 
+def test_another_cases_report_is_refused_unless_replacing_is_chosen(b_assessment, a_set, tmp_path):
+    """B's report into A's folder is refused naming both cases, A's files untouched; replace=True replaces it."""
+    out = _copy_set(a_set[0], tmp_path / "out")
+    before = _snapshot(out)
+    for call in (lambda: report.prepare_output_folder(out, case_hash=b_assessment.case_hash),
+                 lambda: report.write_report(b_assessment, out)):
+        with pytest.raises(OutputError, match="holds the report of another case") as exc:
+            call()
+        assert a_set[1][:12] in str(exc.value) and b_assessment.case_hash[:12] in str(exc.value)
+        assert "\n" not in str(exc.value)
+    assert _snapshot(out) == before
+    assert sorted(os.listdir(tmp_path)) == ["out"]
+    # the same case again is not "another case": it replaces its own earlier set
+    report.write_report(b_assessment, out, replace=True)
+    assert report.read_report_set(out)["case_hash"] == b_assessment.case_hash
+    report.write_report(b_assessment, out)
+    assert report.read_report_set(out)["case_hash"] == b_assessment.case_hash
+
+
 def test_folder_with_a_users_file_is_refused_and_untouched(b_assessment, a_set, tmp_path):
     out = _copy_set(a_set[0], tmp_path / "out")
     (out / "notes.txt").write_text("my own notes\n")
     before = _snapshot(out)
-    for call in (lambda: report.prepare_output_folder(out), lambda: report.write_report(b_assessment, out)):
+    for call in (lambda: report.prepare_output_folder(out),
+                 lambda: report.write_report(b_assessment, out, replace=True)):
         with pytest.raises(OutputError, match=r"holds 1 item\(s\) that are not part of an earlier report "
                                               r"\(e\.g\. 'notes\.txt'\)") as exc:
             call()
@@ -244,7 +264,7 @@ def test_a_file_named_like_a_report_but_not_ours_is_refused(b_assessment, tmp_pa
     (out / "report.json").write_text('{"my": "data"}')
     (out / "report.pdf").write_bytes(b"%PDF-1.4 someone else's paper")
     with pytest.raises(OutputError, match=r"holds 2 item\(s\)"):
-        report.write_report(b_assessment, out)
+        report.write_report(b_assessment, out, replace=True)
     assert (out / "report.json").read_text() == '{"my": "data"}'
 
 
@@ -365,7 +385,7 @@ def test_failure_while_publishing_keeps_the_earlier_set(b_assessment, a_set, tmp
     before = _snapshot(out)
     _fail_on(monkeypatch, name, OSError(errno.EIO, "disk failed"), after=after)
     with pytest.raises(OSError, match="disk failed"):
-        report.write_report(b_assessment, out)
+        report.write_report(b_assessment, out, replace=True)
     assert _snapshot(out) == before
     assert sorted(os.listdir(tmp_path)) == ["out"]
 
@@ -378,7 +398,7 @@ def test_failure_after_the_swap_leaves_the_new_set_and_no_leftover(b_assessment,
         _fail_on(monkeypatch, "_renameat2", OSError(errno.EINVAL, "Invalid argument"))
     _fail_on(monkeypatch, "_fsync_dir", OSError(errno.EIO, "disk failed"), after=1)  # the parent's fsync
     with pytest.raises(OSError, match="disk failed"):
-        report.write_report(b_assessment, out)
+        report.write_report(b_assessment, out, replace=True)
     assert _assert_complete_set(out, {b_assessment.case_hash})
     assert sorted(os.listdir(tmp_path)) == ["out"]
 
@@ -406,7 +426,7 @@ def test_a_file_appearing_during_the_write_is_never_swapped_away(b_assessment, a
     monkeypatch.setattr(publish, "_write_staged", user_saves_a_file)
     expected = {**_snapshot(out), "notes.txt": b"saved meanwhile"}
     with pytest.raises(OutputError, match="changed while the report was being written"):
-        report.write_report(b_assessment, out)
+        report.write_report(b_assessment, out, replace=True)
     assert _snapshot(out) == expected  # the earlier set and the user's file, untouched
     assert sorted(os.listdir(tmp_path)) == ["out"]
 
@@ -417,7 +437,7 @@ def test_rename_fallback_without_renameat2(b_assessment, a_set, tmp_path, monkey
     if existing:
         _copy_set(a_set[0], out)
     _fail_on(monkeypatch, "_renameat2", OSError(errno.ENOSYS, "Function not implemented"))
-    report.write_report(b_assessment, out)
+    report.write_report(b_assessment, out, replace=True)
     assert _assert_complete_set(out, {b_assessment.case_hash})
     assert sorted(os.listdir(tmp_path)) == ["out"]
 
