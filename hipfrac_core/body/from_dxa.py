@@ -51,10 +51,10 @@ import numpy as np
 from scipy import ndimage
 
 from hipfrac_core.body import landmarks as lmk
+from hipfrac_core.body.link_moments import link_parameters
 from hipfrac_core.body.segments import BodySegments, Segment
 from hipfrac_core.errors import BodyParameterError, ImageError
 from hipfrac_core.imaging.image import DXAImage
-from hipfrac_core.phantoms.whole_body import link_parameters
 
 __all__ = ["WholeBodyEstimate", "body_from_whole_body", "LANDMARK_NAMES", "correlation_constant"]
 

@@ -41,8 +41,10 @@ image, not from proportions):
 
 Ground truth (``WholeBodyPhantom.truth``) is computed from the noise-free,
 unblurred per-segment maps by exact sums, with the true landmarks, using the
-same definitions :func:`hipfrac_core.body.from_dxa.body_from_whole_body`
-uses (see :func:`link_parameters`), so estimator error is measurable.
+definitions :func:`hipfrac_core.body.from_dxa.body_from_whole_body` uses
+(those of :func:`hipfrac_core.body.link_moments.link_parameters`) but an
+implementation of its own (:func:`_link_truth`): the truth does not call the
+estimator's code, so a wrong formula there shows up as estimator error.
 """
 from __future__ import annotations
 
@@ -58,7 +60,6 @@ from hipfrac_core.phantoms.common import add_noise, dxa_blur, ellipse_profile, t
 __all__ = [
     "WholeBodyPhantom",
     "make_whole_body_phantom",
-    "link_parameters",
     "DE_LEVA_MASS_FRACTIONS",
     "default_body_fat",
 ]
@@ -131,76 +132,43 @@ def _pw(z, zs, vs):
     return np.interp(z, zs, vs)
 
 
-def link_parameters(mass_px_kg: np.ndarray, x_m: np.ndarray, z_m: np.ndarray,
-                    distal_m, proximal_m) -> dict[str, float]:
-    """Mass, CoM and inertia of one link from pixel masses (Eq. 4.3, CoM form per errata).
+def _link_truth(mass_px_kg: np.ndarray, x_m: np.ndarray, z_m: np.ndarray, distal_m, proximal_m) -> dict:
+    """Ground truth of one link by integrating the phantom's density over its pixels.
 
-    Parameters
-    ----------
-    mass_px_kg : ndarray (n,)
-        Pixel masses rho_i of the link's pixels, kg (Eq. 4.2).
-    x_m, z_m : ndarray (n,)
-        Pixel centres in m (any in-plane frame).
-    distal_m, proximal_m : (x, z) in m
-        The link's distal and proximal end points (joint centres; for the
-        shank the distal end is the sole below the ankles, for the trunk the
-        proximal end is the top of the head).
-
-    Returns
-    -------
-    dict
-        ``mass_kg`` (m_k = sum rho_i), ``length_m`` (|proximal - distal|),
-        ``com_m`` (the CoM r_k = sum rho_i r_i / m_k projected on the link
-        axis, measured from the distal end: the thesis's l'),
-        ``inertia_kg_m2`` = sum rho_i |r_i - r_k|^2 (in-plane, about the
-        antero-posterior axis through the CoM -- the axis about which the
-        links rotate in a sideways fall; depth does not enter this moment,
-        so the projection loses nothing), ``inertia_distal_kg_m2`` (about
-        the distal end, the printed form of Eq. 4.3),
-        ``com_offset_m`` (perpendicular distance of the CoM from the axis) and
-        the two parts of the centroidal moment, ``inertia_along_axis_part_kg_m2``
-        = sum rho_i s_i^2 (s along the link) and ``inertia_across_axis_part_kg_m2``
-        = sum rho_i n_i^2 (n across it, in the image plane).  For a rotation in
-        the sagittal plane the needed moment would be sum rho_i (s_i^2 + d_i^2)
-        with d the antero-posterior depth, which a projection cannot give; the
-        along-axis part is then a lower bound.
-
-    Examples
-    --------
-    >>> m = np.array([1.0, 1.0]); x = np.array([0.0, 0.0]); z = np.array([0.1, 0.3])
-    >>> d = link_parameters(m, x, z, (0.0, 0.0), (0.0, 0.4))
-    >>> d["mass_kg"], round(d["com_m"], 6), round(d["inertia_kg_m2"], 6), round(d["inertia_distal_kg_m2"], 6)
-    (2.0, 0.2, 0.02, 0.1)
+    Written independently of the estimator's
+    :func:`hipfrac_core.body.link_moments.link_parameters` (same definitions,
+    different arithmetic), so that the phantom tests can catch a wrong
+    formula there: the moments are taken about the distal end first,
+    ``J = sum m (r - d)(r - d)^T`` (the printed Eq. 4.3 is its trace), and
+    the centroidal tensor follows from the parallel-axis theorem,
+    ``J_c = J - M (c - d)(c - d)^T``; its trace is the moment about the
+    antero-posterior axis through the CoM (errata to Eq. 4.3), its
+    projections on the link axis u and its normal n the along- and
+    across-axis parts.  Same keys as ``link_parameters`` (SI units).
     """
     m = np.asarray(mass_px_kg, dtype=float)
-    x = np.asarray(x_m, dtype=float)
-    z = np.asarray(z_m, dtype=float)
-    mk = float(m.sum())
-    cx, cz = float((m * x).sum() / mk), float((m * z).sum() / mk)
+    r = np.stack([np.asarray(x_m, dtype=float), np.asarray(z_m, dtype=float)], axis=1)
     d = np.asarray(distal_m, dtype=float)
-    p = np.asarray(proximal_m, dtype=float)
-    axis = p - d
-    length = float(np.hypot(*axis))
+    axis = np.asarray(proximal_m, dtype=float) - d
+    length = math.sqrt(float(axis @ axis))
     u = axis / length
-    rel = np.array([cx, cz]) - d
-    com = float(rel @ u)
-    off = float(abs(rel[0] * u[1] - rel[1] * u[0]))
-    ds = (x - cx) * u[0] + (z - cz) * u[1]  # offset along the link axis
-    dn = (x - cx) * u[1] - (z - cz) * u[0]  # offset across it, in the image plane
-    inertia_along = float((m * ds**2).sum())
-    inertia_across = float((m * dn**2).sum())
-    inertia = inertia_along + inertia_across  # = sum m |r - r_k|^2
-    inertia_distal = float((m * ((x - d[0]) ** 2 + (z - d[1]) ** 2)).sum())
+    n = np.array([u[1], -u[0]])
+    M = float(m.sum())
+    rd = r - d
+    c_rel = (m @ rd) / M  # CoM relative to the distal end
+    J = np.einsum("i,ij,ik->jk", m, rd, rd)  # second moments about the distal end
+    Jc = J - M * np.outer(c_rel, c_rel)  # parallel-axis theorem
+    c = d + c_rel
     return {
-        "mass_kg": mk,
+        "mass_kg": M,
         "length_m": length,
-        "com_m": com,
-        "com_offset_m": off,
-        "com_xz_m": (cx, cz),
-        "inertia_kg_m2": inertia,
-        "inertia_distal_kg_m2": inertia_distal,
-        "inertia_along_axis_part_kg_m2": inertia_along,
-        "inertia_across_axis_part_kg_m2": inertia_across,
+        "com_m": float(c_rel @ u),
+        "com_offset_m": abs(float(c_rel @ n)),
+        "com_xz_m": (float(c[0]), float(c[1])),
+        "inertia_kg_m2": float(np.trace(Jc)),
+        "inertia_distal_kg_m2": float(np.trace(J)),
+        "inertia_along_axis_part_kg_m2": float(u @ Jc @ u),
+        "inertia_across_axis_part_kg_m2": float(n @ Jc @ n),
     }
 
 
@@ -514,7 +482,7 @@ def make_whole_body_phantom(
     links = {}
     for ln in LINKS:
         msk = np.isin(labels, [code[n] for n in _LINK_MEMBERS[ln]])
-        d = link_parameters(mass_px[msk], X[msk], Z[msk], *ends[ln])
+        d = _link_truth(mass_px[msk], X[msk], Z[msk], *ends[ln])
         d["com_px"] = to_px(*d.pop("com_xz_m"))
         links[ln] = d
     lm = {"head_top": to_px(0.0, z_top), "sole": to_px(0.0, 0.0)}

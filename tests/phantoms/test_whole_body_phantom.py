@@ -7,12 +7,13 @@ import math
 import numpy as np
 import pytest
 
+from hipfrac_core.body.link_moments import link_parameters
 from hipfrac_core.imaging import load_image
 from hipfrac_core.phantoms.io import write_dicom, write_png, write_truth_json
 from hipfrac_core.phantoms.whole_body import (
     _LINK_MEMBERS,
     DE_LEVA_MASS_FRACTIONS,
-    link_parameters,
+    _link_truth,
     make_whole_body_phantom,
 )
 
@@ -93,23 +94,65 @@ def test_seed_determinism_and_variation():
     assert a.truth["links"]["thigh"]["length_m"] != c.truth["links"]["thigh"]["length_m"]
 
 
-def test_link_parameters_closed_form_rod():
-    # a thin uniform rod of mass 2 kg, length 0.5 m along z, sampled finely: I = m L^2 / 12 about the CoM
+def test_truth_moments_are_the_closed_forms_of_a_rod_and_a_plate():
+    # the phantom's own truth arithmetic (not the estimator's) against textbook moments
     n = 5000
     z = (np.arange(n) + 0.5) / n * 0.5
-    m = np.full(n, 2.0 / n)
-    d = link_parameters(m, np.zeros(n), z, (0.0, 0.0), (0.0, 0.5))
-    assert d["mass_kg"] == pytest.approx(2.0)
-    assert d["com_m"] == pytest.approx(0.25)
-    assert d["inertia_kg_m2"] == pytest.approx(2.0 * 0.25 / 12, rel=1e-6)
-    assert d["inertia_distal_kg_m2"] == pytest.approx(2.0 * 0.25 / 3, rel=1e-6)
-    assert d["inertia_along_axis_part_kg_m2"] == pytest.approx(d["inertia_kg_m2"]) and d["inertia_across_axis_part_kg_m2"] < 1e-12
-    # a square plate (side a, mass m) about its centre, normal to its plane: m a^2 / 6 (perpendicular-axis theorem)
+    d = _link_truth(np.full(n, 2.0 / n), np.zeros(n), z, (0.0, 0.0), (0.0, 0.5))
+    assert d["mass_kg"] == pytest.approx(2.0) and d["com_m"] == pytest.approx(0.25)
+    assert d["inertia_kg_m2"] == pytest.approx(2.0 * 0.25 / 12, rel=1e-6)  # m L^2 / 12 about the CoM
+    assert d["inertia_distal_kg_m2"] == pytest.approx(2.0 * 0.25 / 3, rel=1e-6)  # m L^2 / 3 about the end
+    assert d["inertia_across_axis_part_kg_m2"] < 1e-12
+    # a square plate (side a) about its centre, normal to its plane: m a^2 / 6; a tilted link axis
     g = (np.arange(200) + 0.5) / 200 * 0.3
     X, Z = np.meshgrid(g, g)
-    d = link_parameters(np.full(X.size, 1.0 / X.size), X.ravel(), Z.ravel(), (0.15, 0.0), (0.15, 0.3))
+    d = _link_truth(np.full(X.size, 1.0 / X.size), X.ravel(), Z.ravel(), (0.0, 0.0), (0.3, 0.3))
     assert d["inertia_kg_m2"] == pytest.approx(0.3**2 / 6, rel=1e-4)
-    assert d["inertia_along_axis_part_kg_m2"] == pytest.approx(d["inertia_across_axis_part_kg_m2"], rel=1e-9)
+    assert d["com_m"] == pytest.approx(0.15 * math.sqrt(2)) and d["com_offset_m"] < 1e-12
+
+
+def test_truth_agrees_with_the_estimators_formula_on_the_true_pixels(ph):
+    # two implementations of the same definitions (Eq. 4.3 per errata) agree on the phantom itself
+    sp = ph.truth["spacing_mm"] * 1e-3
+    rows, cols = ph.labels.shape
+    jj, ii = np.meshgrid(np.arange(cols, dtype=float), np.arange(rows, dtype=float))
+    names = ph.truth["label_names"]
+    lm = ph.truth["landmarks_px"]
+    to_m = lambda pt: (pt[0] * sp, -pt[1] * sp)  # noqa: E731
+    sole = (0.5 * (lm["left_ankle"][0] + lm["right_ankle"][0]), lm["sole"][1])
+    ends = {"shank": (sole, lm["knee"]), "thigh": (lm["knee"], lm["hip"]), "trunk": (lm["hip"], lm["head_top"])}
+    for link, members in _LINK_MEMBERS.items():
+        sel = np.isin(ph.labels, [names.index(n) for n in members])
+        d = link_parameters(ph.density_kg_m2[sel] * sp * sp, jj[sel] * sp, -ii[sel] * sp,
+                            to_m(ends[link][0]), to_m(ends[link][1]))
+        t = ph.truth["links"][link]
+        for key in ("mass_kg", "length_m", "com_m", "inertia_kg_m2", "inertia_distal_kg_m2",
+                    "inertia_along_axis_part_kg_m2", "inertia_across_axis_part_kg_m2"):
+            assert d[key] == pytest.approx(t[key], rel=1e-9, abs=1e-12), (link, key)
+
+
+def test_truth_does_not_follow_a_wrong_estimator_formula(monkeypatch):
+    # the printed Eq. (4.3) (moment about the distal end) used as the centroidal moment: the
+    # estimate must then miss the truth, i.e. the truth is not computed by the estimator's code
+    from hipfrac_core.body import from_dxa, link_moments
+
+    right_formula = link_moments.link_parameters
+
+    def distal_as_centroidal(*a):
+        d = right_formula(*a)
+        return {**d, "inertia_kg_m2": d["inertia_distal_kg_m2"]}
+
+    ph = make_whole_body_phantom(sex="female", height_m=1.6, mass_kg=62, seed=2, spacing_mm=3.0)
+    right = from_dxa.body_from_whole_body(ph.image, sex="female", height_m=1.6, mass_kg=62)
+    monkeypatch.setattr(link_moments, "link_parameters", distal_as_centroidal)
+    monkeypatch.setattr(from_dxa, "link_parameters", distal_as_centroidal)
+    again = make_whole_body_phantom(sex="female", height_m=1.6, mass_kg=62, seed=2, spacing_mm=3.0)
+    wrong = from_dxa.body_from_whole_body(ph.image, sex="female", height_m=1.6, mass_kg=62)
+    for link in ("shank", "thigh", "trunk"):
+        t = again.truth["links"][link]["inertia_kg_m2"]
+        assert t == ph.truth["links"][link]["inertia_kg_m2"]
+        assert right.segment_table[link]["inertia_kg_m2"] == pytest.approx(t, rel=0.10)
+        assert abs(wrong.segment_table[link]["inertia_kg_m2"] / t - 1) > 0.5, link
 
 
 def test_dicom_png_and_truth_round_trip(ph, tmp_path):
