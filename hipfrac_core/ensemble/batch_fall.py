@@ -18,12 +18,12 @@ Integrator
     bisection on the step's 4th-order dense output (scipy's RK45
     interpolant, 48 halvings: 4e-15 of a step), as ``solve_ivp`` does for its events.
 Equations
-    The generated scalar code of ``_eom_generated.py`` (H and C + G of
-    Eq. A.13, :mod:`hipfrac_core.body.equations`) is executed once more with
-    numpy's ufuncs bound to its ``sin``/``cos``/``asin``/``sqrt`` and a
-    broadcasting ``np.array``: the same expressions, evaluated on arrays of
-    members (kappa may differ per member).  The 3x3 systems are solved
-    batched.
+    H and C + G of Eq. (A.13) come from ``_eom_vectorised_generated.py``,
+    written by :mod:`hipfrac_core.body.equations` from the same derivation
+    and common subexpressions as the scalar ``_eom_generated.py`` that
+    :func:`~hipfrac_core.body.fall.simulate_fall` uses, with numpy's ufuncs:
+    the same expressions, evaluated on arrays of members (kappa may differ
+    per member).  The 3x3 systems are solved batched.
 Joint moments
     ``passive`` (tau = 0) or the spring-damper of
     :meth:`~hipfrac_core.body.torques.JointStiffness.about_posture` (k_i =
@@ -43,11 +43,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 from scipy.integrate import RK45
 
+from hipfrac_core.body import _eom_vectorised_generated as vgen
 from hipfrac_core.body import equations as eom
 from hipfrac_core.body import kinematics as kin
 from hipfrac_core.body.fall import drop_posture
@@ -60,33 +60,6 @@ __all__ = ["FallBatch", "BatchFallResult", "BatchImpact", "simulate_falls", "imp
 
 
 # ----------------------------------------------------------------------------- equations on arrays
-def _stack(rows):
-    if isinstance(rows, (list, tuple)):
-        parts = [_stack(r) for r in rows]
-        parts = np.broadcast_arrays(*parts)
-        return np.stack(parts)
-    return np.asarray(rows, dtype=float)
-
-
-class _BroadcastNumpy:
-    """Stands in for ``numpy`` inside the generated code: ``array`` broadcasts scalar entries."""
-
-    array = staticmethod(_stack)
-
-
-def _vector_namespace() -> dict:
-    from hipfrac_core.body import _eom_generated as gen
-
-    src = Path(gen.__file__).read_text()
-    ns: dict = {"__name__": "hipfrac_core.ensemble._eom_vectorised"}
-    exec(compile(src, gen.__file__, "exec"), ns)  # noqa: S102 -- the project's own generated module
-    ns.update(sin=np.sin, cos=np.cos, asin=np.arcsin, sqrt=np.sqrt, np=_BroadcastNumpy)
-    return ns
-
-
-_NS = _vector_namespace()
-
-
 def vectorised_dynamics(p, q, qd):
     """H (n, 3, 3) and C + G (n, 3) of Eq. (A.13) for arrays of members.
 
@@ -95,14 +68,13 @@ def vectorised_dynamics(p, q, qd):
     """
     q = np.asarray(q, float)
     qd = np.asarray(qd, float)
-    H, rhs = _NS["dynamics"](p, (q[:, 0], q[:, 1], q[:, 2]), (qd[:, 0], qd[:, 1], qd[:, 2]))
-    n = q.shape[0]
-    return np.broadcast_to(H, (3, 3, n)).transpose(2, 0, 1), np.broadcast_to(rhs, (3, n)).T
+    # the generated functions take (alpha, beta, gamma) as separate arrays: q.T unpacks into them
+    return vgen.dynamics(p, q.T, qd.T)
 
 
 def _gravity(p, q):
-    g = _NS["gravity_vector"](p, (q[:, 0], q[:, 1], q[:, 2]))
-    return np.broadcast_to(g, (3, q.shape[0])).T
+    """G(q) (n, 3) of Eq. (A.13), N m."""
+    return vgen.gravity_vector(p, np.asarray(q, float).T)
 
 
 # ----------------------------------------------------------------------------- members

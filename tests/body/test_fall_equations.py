@@ -46,6 +46,18 @@ def test_generated_matches_fresh_sympy_derivation(sym):
         assert V == pytest.approx(sym["V"](*a), rel=1e-11)
 
 
+@pytest.mark.slow
+def test_committed_generated_modules_are_what_the_generator_writes():
+    # the scalar and the vectorised module come from one derivation: neither can drift from it
+    from pathlib import Path
+
+    here = Path(eom.__file__).parent
+    sources = eom.generated_sources()
+    assert set(sources) == set(eom.GENERATED_FILES) == {"_eom_generated.py", "_eom_vectorised_generated.py"}
+    for name, text in sources.items():
+        assert (here / name).read_text() == text, f"{name} differs from the generator: python -m hipfrac_core.body.equations"
+
+
 def _printed_energy(p, q, qd):
     """Eqs. (A.11)-(A.12) typed from the thesis, with the errata's A.9 fix (trunk's own velocity, Eq. A.6)."""
     a, b, g = q

@@ -84,11 +84,46 @@ def test_vectorised_equations_are_the_generated_ones():
     p0 = eom.params_from_body(body, kappa_rad=0.0).as_tuple()
     p = tuple(kap if n == "kappa" else v for n, v in zip(eom.PARAM_NAMES, p0))
     H, rhs = vectorised_dynamics(p, q, qd)
+    assert H.shape == (7, 3, 3) and rhs.shape == (7, 3)
     for i in range(7):
         pi = eom.params_from_body(body, kappa_rad=float(kap[i])).as_tuple()
         Hs, rs = gen.dynamics(pi, q[i].tolist(), qd[i].tolist())
         np.testing.assert_allclose(H[i], Hs, rtol=1e-13, atol=1e-13)
         np.testing.assert_allclose(rhs[i], rs, rtol=1e-13, atol=1e-12)
+
+
+def test_every_vectorised_function_equals_the_scalar_one_member_by_member():
+    # every parameter differs per member (not only kappa), and members broadcast against scalars
+    from hipfrac_core.body import _eom_vectorised_generated as vgen
+
+    rng = np.random.default_rng(7)
+    n = 9
+    base = np.array(eom.params_from_body(thesis_subject("thesis-2"), kappa_rad=0.1).as_tuple())
+    P = base[None, :] * rng.uniform(0.9, 1.1, (n, base.size))
+    P[:, eom.PARAM_NAMES.index("kappa")] = rng.uniform(-0.3, 0.3, n)
+    q = rng.uniform([-0.5, -0.6, -0.8], [1.4, 0.9, 1.4], (n, 3))
+    qd = rng.uniform(-3, 3, (n, 3))
+    pv = tuple(P.T)
+    out = {
+        "mass_matrix": vgen.mass_matrix(pv, q.T),
+        "bias_vector": vgen.bias_vector(pv, q.T, qd.T),
+        "gravity_vector": vgen.gravity_vector(pv, q.T),
+        "energy": np.stack(vgen.energy(pv, q.T, qd.T), -1),
+    }
+    Hv, rv = vgen.dynamics(pv, q.T, qd.T)
+    for i in range(n):
+        pi, qi, qdi = tuple(P[i].tolist()), q[i].tolist(), qd[i].tolist()
+        ref = {"mass_matrix": gen.mass_matrix(pi, qi), "bias_vector": gen.bias_vector(pi, qi, qdi),
+               "gravity_vector": gen.gravity_vector(pi, qi), "energy": np.array(gen.energy(pi, qi, qdi))}
+        for name, r in ref.items():
+            np.testing.assert_allclose(out[name][i], r, rtol=1e-12, atol=1e-12, err_msg=name)
+        Hs, rs = gen.dynamics(pi, qi, qdi)
+        np.testing.assert_allclose(Hv[i], Hs, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(rv[i], rs, rtol=1e-12, atol=1e-12)
+    # one member given as scalars gives the scalar result with an empty member shape
+    H0 = vgen.mass_matrix(tuple(P[0].tolist()), q[0].tolist())
+    assert H0.shape == (3, 3)
+    np.testing.assert_allclose(H0, gen.mass_matrix(tuple(P[0].tolist()), q[0].tolist()), rtol=1e-12, atol=1e-12)
 
 
 @pytest.mark.parametrize("zeta", [0.2, 0.999, 1.0, 1.001, 2.0])
