@@ -12,10 +12,10 @@ older per-module errors keeps working.
 >>> issubclass(ImageError, HipfracError) and issubclass(HipfracError, ValueError)
 True
 >>> try:
-...     raise BodyParameterError("height_m = 9 is outside the valid range (0.5, 2.5)")
+...     raise BodyParameterError("height_m = 9 is outside the valid range [0.5, 2.5]")
 ... except HipfracError as e:
 ...     print(e)
-height_m = 9 is outside the valid range (0.5, 2.5)
+height_m = 9 is outside the valid range [0.5, 2.5]
 """
 from __future__ import annotations
 

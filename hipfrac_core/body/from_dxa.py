@@ -55,6 +55,7 @@ from hipfrac_core.body.link_moments import link_parameters
 from hipfrac_core.body.segments import BodySegments, Segment
 from hipfrac_core.errors import BodyParameterError, ImageError
 from hipfrac_core.imaging.image import DXAImage
+from hipfrac_core.limits import RANGES
 
 __all__ = ["WholeBodyEstimate", "body_from_whole_body", "LANDMARK_NAMES", "correlation_constant"]
 
@@ -240,9 +241,10 @@ def body_from_whole_body(
         Whole-body scan, head at the top; any intensity scale.
     sex : {"female", "male"}
     height_m : float
-        Body height, m (used for search windows and stored in the body).
+        Body height, m (used for search windows and stored in the body),
+        within ``RANGES["height_m"]`` of :mod:`hipfrac_core.limits`.
     mass_kg : float
-        Body mass W, kg (Eq. 4.1).
+        Body mass W, kg (Eq. 4.1), within ``RANGES["mass_kg"]``.
     landmarks : mapping, optional
         Overrides for any of :data:`LANDMARK_NAMES`, pixel ``(x, y)``.
 
@@ -253,8 +255,10 @@ def body_from_whole_body(
     """
     if sex not in ("female", "male"):
         raise BodyParameterError(f"sex must be 'female' or 'male', got {sex!r}")
-    if not (0.5 < height_m < 2.5) or not (10 < mass_kg < 400):
-        raise BodyParameterError(f"height_m must be in (0.5, 2.5) m and mass_kg in (10, 400) kg, got {height_m!r}, {mass_kg!r}")
+    rh, rm = RANGES["height_m"], RANGES["mass_kg"]  # the one range table: what Patient accepts, this accepts
+    if not (rh.contains(height_m) and rm.contains(mass_kg)):
+        raise BodyParameterError(f"height_m must be in [{rh.lo:g}, {rh.hi:g}] {rh.unit} and mass_kg in "
+                                 f"[{rm.lo:g}, {rm.hi:g}] {rm.unit}, got {height_m!r}, {mass_kg!r}")
     over = {}
     for k, v in (landmarks or {}).items():
         if k not in LANDMARK_NAMES:

@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from hipfrac_core.errors import BodyParameterError
+from hipfrac_core.limits import RANGES
 from hipfrac_core.units import bmi
 
 __all__ = [
@@ -49,6 +50,16 @@ def _check_range(name: str, value: float, lo: float, hi: float, *, lo_open=True,
         raise BodyParameterError(
             f"{name} = {value!r} is outside the valid range {lb}{lo:g}, {hi:g}{rb}"
         )
+
+
+def _check_limit(name: str, value: float) -> None:
+    """``name`` within its closed interval of :data:`hipfrac_core.limits.RANGES`.
+
+    One table for every level: a height or mass that
+    :class:`~hipfrac_core.patient.Patient` accepts builds a body too.
+    """
+    r = RANGES[name]
+    _check_range(name, value, r.lo, r.hi, lo_open=False, hi_open=False)
 
 
 @dataclass(frozen=True)
@@ -122,9 +133,9 @@ class BodySegments:
         model the two legs are combined: the shank mass is both shanks',
         the thigh mass both thighs'.
     height_m : float
-        Body height in m.
+        Body height in m, within ``RANGES["height_m"]`` of :mod:`hipfrac_core.limits`.
     mass_kg : float
-        Body mass (the thesis's "body weight", BW) in kg.
+        Body mass (the thesis's "body weight", BW) in kg, within ``RANGES["mass_kg"]``.
     sex : {"female", "male"}
         Selects the sex-specific correlations of Tables 4.1 and 4.2.
     hip_width_m : float
@@ -155,8 +166,8 @@ class BodySegments:
     def __post_init__(self) -> None:
         if self.sex not in ("female", "male"):
             raise BodyParameterError(f"sex = {self.sex!r} is not one of 'female', 'male'")
-        _check_range("height_m", self.height_m, 0.5, 2.5)
-        _check_range("mass_kg", self.mass_kg, 10.0, 400.0)
+        _check_limit("height_m", self.height_m)
+        _check_limit("mass_kg", self.mass_kg)
         _check_range("hip_width_m", self.hip_width_m, 0.05, 1.0)
         _check_range("stt_m", self.stt_m, 0.0, 0.25)
         for name in ("shank", "thigh", "trunk"):
@@ -416,6 +427,10 @@ def from_de_leva(
 ) -> BodySegments:
     """Body segments from sex, height (m) and mass (kg) through de Leva (1996).
 
+    Height and mass must lie in the closed intervals ``RANGES["height_m"]``
+    and ``RANGES["mass_kg"]`` of :mod:`hipfrac_core.limits` (else
+    :class:`BodyParameterError`).
+
     * Links 1-2 combine both legs: masses and centroidal inertias are
       doubled (the legs' lateral separation is neglected, as in Table 6.1
       whose radii of gyration are ~0.28 of the length); centres of mass are
@@ -435,8 +450,8 @@ def from_de_leva(
     """
     if sex not in _DE_LEVA:
         raise BodyParameterError(f"sex = {sex!r} is not one of 'female', 'male'")
-    _check_range("height_m", height_m, 0.5, 2.5)
-    _check_range("mass_kg", mass_kg, 10.0, 400.0)
+    _check_limit("height_m", height_m)
+    _check_limit("mass_kg", mass_kg)
     t = _DE_LEVA[sex]
     notes = [
         "segment parameters: de Leva 1996 proportions (both legs combined in links 1-2; feet excluded)",

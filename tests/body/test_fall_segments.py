@@ -70,7 +70,31 @@ def test_bad_parameters_name_value_and_range():
         Segment(length_m=0.43, mass_kg=8.0, com_m=0.5, inertia_kg_m2=0.1, name="shank")
     with pytest.raises(BodyParameterError, match="sex = 'other' is not one of 'female', 'male'"):
         from_de_leva(sex="other", height_m=1.7, mass_kg=70)
-    with pytest.raises(BodyParameterError, match=r"height_m = 3.1 is outside the valid range \(0.5, 2.5\)"):
+    with pytest.raises(BodyParameterError, match=r"height_m = 3.1 is outside the valid range \[0.5, 2.5\]"):
         from_de_leva(sex="male", height_m=3.1, mass_kg=70)
     with pytest.raises(BodyParameterError, match="subject = 'thesis-9' is not one of"):
         thesis_subject("thesis-9")
+
+
+@pytest.mark.parametrize("key", ["height_m", "mass_kg"])
+def test_body_level_accepts_exactly_what_patient_accepts(key):
+    # one range table (hipfrac_core.limits): closed intervals, the same at the patient and the body level
+    import math
+
+    from hipfrac_core.errors import InputError
+    from hipfrac_core.limits import RANGES
+    from hipfrac_core.patient import Patient
+
+    r = RANGES[key]
+    base = {"height_m": 1.6, "mass_kg": 62.0}
+    for v in (r.lo, r.hi):
+        Patient(hip=None, sex="female", **{**base, key: v})
+        b = from_de_leva(sex="female", **{**base, key: v})
+        assert getattr(b, key) == v
+        BodySegments(shank=b.shank, thigh=b.thigh, trunk=b.trunk, sex="female", hip_width_m=b.hip_width_m,
+                     stt_m=b.stt_m, **{**base, key: v})
+    for v in (math.nextafter(r.lo, -math.inf), math.nextafter(r.hi, math.inf)):
+        with pytest.raises(InputError):
+            Patient(hip=None, sex="female", **{**base, key: v})
+        with pytest.raises(BodyParameterError, match=rf"{key} = .* is outside the valid range \[{r.lo:g}, {r.hi:g}\]"):
+            from_de_leva(sex="female", **{**base, key: v})

@@ -158,6 +158,27 @@ def test_failure_is_falsy_with_reason():
     assert not est and est.reason and est.to_dict()["ok"] is False
 
 
+def test_height_and_mass_ranges_are_the_patients():
+    # closed intervals of hipfrac_core.limits.RANGES: the bounds pass the check, the next float does not
+    import math
+
+    from hipfrac_core.errors import BodyParameterError
+    from hipfrac_core.imaging import DXAImage
+    from hipfrac_core.limits import RANGES
+
+    blank = DXAImage.from_array(np.zeros((400, 150)), spacing_mm=2.4, scan_type="whole_body")
+    for key in ("height_m", "mass_kg"):
+        r = RANGES[key]
+        for v in (r.lo, r.hi):
+            est = body_from_whole_body(blank, sex="female", **{"height_m": 1.6, "mass_kg": 60.0, key: v})
+            assert not est and "no body outline" in est.reason  # got past the range check
+        for v in (math.nextafter(r.lo, -math.inf), math.nextafter(r.hi, math.inf), True, "60"):
+            h, m = RANGES["height_m"], RANGES["mass_kg"]
+            with pytest.raises(BodyParameterError, match=rf"height_m must be in \[{h.lo:g}, {h.hi:g}\] m and "
+                                                         rf"mass_kg in \[{m.lo:g}, {m.hi:g}\] kg"):
+                body_from_whole_body(blank, sex="female", **{"height_m": 1.6, "mass_kg": 60.0, key: v})
+
+
 def test_upside_down_and_hip_scans_are_refused():
     ph = make_whole_body_phantom(sex="female", height_m=1.6, mass_kg=60, seed=3, spacing_mm=4.0)
     est = body_from_whole_body(ph.image.replace(pixels=ph.image.pixels[::-1]), sex="female", height_m=1.6,
