@@ -57,7 +57,8 @@ from hipfrac_core.femur.fem import PlaneStressModel, traction_load
 from hipfrac_core.femur.mesh import FemurMesh
 
 __all__ = ["CASES", "LOAD_MODELS", "LoadSetup", "force_to_traction_pa", "sideways_fall_loads", "fall_directions",
-           "unit_load_vectors", "fixed_dofs", "normal_pressure_tractions"]
+           "unit_load_vectors", "fixed_dofs", "normal_pressure_tractions", "normal_pressure_load",
+           "surface_inward_normals", "p1_edge_load"]
 
 CASES = ("subject-specific", "fixed-head")
 LOAD_MODELS = ("uniform", "normal")
@@ -112,10 +113,10 @@ def _unit(v) -> np.ndarray:
     return v / n
 
 
-def _p1_edge_load(n_dofs: int, nodes_m, edges, traction, thickness_m: float) -> np.ndarray:
-    """Consistent P1 load of a traction constant on each edge: each edge end gets T * l * t / 2.
+def p1_edge_load(n_dofs: int, nodes_m, edges, traction, thickness_m: float) -> np.ndarray:
+    """Consistent P1 load (N per dof) of a traction constant on each edge: each edge end gets T * l * t / 2.
 
-    ``traction`` (2,) for all edges or (k, 2) per edge, Pa."""
+    ``traction`` (2,) for all edges or (k, 2) per edge, Pa; ``nodes_m`` m; ``thickness_m`` m."""
     e = np.asarray(edges, np.int64)
     half = 0.5 * thickness_m * np.linalg.norm(nodes_m[e[:, 1]] - nodes_m[e[:, 0]], axis=1)
     T = np.broadcast_to(np.asarray(traction, float), (len(e), 2))
@@ -159,7 +160,7 @@ def unit_load_vectors(model: PlaneStressModel, mesh: FemurMesh, surface: str, *,
         T = np.zeros(2)
         T[c] = force_to_traction_pa(1.0, L, thickness_m)
         if closed_form_p1 and model.element == "p1":
-            out[c] = _p1_edge_load(model.n_dofs, mesh.nodes_m, mesh.boundary[surface], T, thickness_m)
+            out[c] = p1_edge_load(model.n_dofs, mesh.nodes_m, mesh.boundary[surface], T, thickness_m)
         else:
             out[c] = traction_load(model, model.facets_of(mesh.boundary[surface]), T, thickness_m=thickness_m)
     return out
@@ -197,10 +198,35 @@ def _inward_normals(mesh: FemurMesh, edges) -> np.ndarray:
     return n
 
 
-def normal_pressure_tractions(mesh: FemurMesh, surface: str, force_n, *, thickness_m: float):
+def surface_inward_normals(mesh: FemurMesh, surface: str) -> np.ndarray:
+    """(k, 2) unit inward normals of the boundary edges of ``surface`` (for :func:`normal_pressure_tractions`)."""
+    return _inward_normals(mesh, mesh.boundary[surface])
+
+
+def normal_pressure_tractions(mesh: FemurMesh, surface: str, force_n, *, thickness_m: float,
+                              inward_normals: np.ndarray | None = None):
     """Per-edge tractions (k, 2) in Pa of a normal pressure whose resultant is ``force_n`` (module docstring).
 
-    Returns ``(tractions, residual_tangential_n)``.
+    Parameters
+    ----------
+    mesh : FemurMesh
+    surface : {"trochanter", "head"}
+    force_n : (2,) array
+        Prescribed resultant, N (image axes).
+    thickness_m : float
+        Model thickness, m.
+    inward_normals : (k, 2) array, optional
+        The surface's inward edge normals (:func:`surface_inward_normals`);
+        given by callers that load one surface many times (the fall
+        ensemble), which saves finding each edge's element again (the
+        dominant cost of a call).  Default: computed here.
+
+    Returns
+    -------
+    tractions : (k, 2) ndarray
+        Pa, one per boundary edge of ``surface``.
+    residual_tangential_n : float
+        The resultant's component across the prescribed direction, N.
     """
     from scipy.optimize import brentq
 
@@ -211,7 +237,9 @@ def normal_pressure_tractions(mesh: FemurMesh, surface: str, force_n, *, thickne
         return np.zeros((len(edges), 2)), 0.0
     d = F / mag
     dp = np.array([-d[1], d[0]])
-    n = _inward_normals(mesh, edges)
+    n = _inward_normals(mesh, edges) if inward_normals is None else np.asarray(inward_normals, float)
+    if n.shape != (len(edges), 2):
+        raise ValueError(f"inward_normals must be ({len(edges)}, 2) for the {surface} surface, got {n.shape}")
     X = mesh.nodes_m
     le = np.linalg.norm(X[edges[:, 1]] - X[edges[:, 0]], axis=1)
 
@@ -227,7 +255,9 @@ def normal_pressure_tractions(mesh: FemurMesh, surface: str, force_n, *, thickne
 
     lim = np.radians(80.0)
     grid = np.linspace(-lim, lim, 33)
-    R_grid = np.array([resultant(t)[0] for t in grid])
+    # the 33 grid directions at once (one product instead of 33 calls: the ensemble loads many members)
+    E_grid = np.cos(grid)[:, None] * d + np.sin(grid)[:, None] * dp
+    R_grid = (np.maximum(0.0, n @ E_grid.T) * le[:, None]).T @ n * thickness_m
     ok = R_grid @ d > 0
     if not ok.any():
         raise InputError(f"no compressive normal pressure on the {surface} surface pushes along {d.tolist()}")
@@ -243,6 +273,24 @@ def normal_pressure_tractions(mesh: FemurMesh, surface: str, force_n, *, thickne
     along = float(R @ d)
     p0 = mag / along
     return (p0 * w)[:, None] * n, abs(p0 * float(R @ dp))
+
+
+def normal_pressure_load(model: PlaneStressModel, mesh: FemurMesh, surface: str, force_n, *, thickness_m: float,
+                         inward_normals: np.ndarray | None = None):
+    """Load vector (n_dofs,) in N of a normal pressure on ``surface`` with resultant ``force_n`` (N, (2,)), P1.
+
+    The one construction of the normal-pressure load (module docstring):
+    :func:`sideways_fall_loads` calls it for the single fall, the fall
+    ensemble (:mod:`hipfrac_core.ensemble.superposition`) for each member's
+    direction.  ``inward_normals`` as in :func:`normal_pressure_tractions`.
+
+    Returns ``(f, tractions_pa, residual_tangential_n)``.
+    """
+    if model.element != "p1":
+        raise InputError("the normal-pressure load is implemented for P1 elements only")
+    T, resid = normal_pressure_tractions(mesh, surface, force_n, thickness_m=thickness_m,
+                                         inward_normals=inward_normals)
+    return p1_edge_load(model.n_dofs, mesh.nodes_m, mesh.boundary[surface], T, thickness_m), T, resid
 
 
 def sideways_fall_loads(model: PlaneStressModel, mesh: FemurMesh, *, case: str, impact_force_n: float,
@@ -286,14 +334,14 @@ def sideways_fall_loads(model: PlaneStressModel, mesh: FemurMesh, *, case: str, 
         p = force_to_traction_pa(np.linalg.norm(F), lengths[surf], thickness_m)
         traction[surf] = p
         if load_model == "normal":
-            T, residual[surf] = normal_pressure_tractions(mesh, surf, F, thickness_m=thickness_m)
+            f_s, T, residual[surf] = normal_pressure_load(model, mesh, surf, F, thickness_m=thickness_m)
             traction[surf] = float(np.max(np.linalg.norm(T, axis=1)))  # peak pressure, Pa
-            f += _p1_edge_load(model.n_dofs, mesh.nodes_m, mesh.boundary[surf], T, thickness_m)
+            f += f_s
             continue
         if p > 0:
             T = p * F / np.linalg.norm(F)
             if fast:
-                f += _p1_edge_load(model.n_dofs, mesh.nodes_m, mesh.boundary[surf], T, thickness_m)
+                f += p1_edge_load(model.n_dofs, mesh.nodes_m, mesh.boundary[surf], T, thickness_m)
             else:
                 f += traction_load(model, facets[surf], T, thickness_m=thickness_m)
     if fast:
