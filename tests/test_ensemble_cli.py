@@ -191,7 +191,7 @@ def test_sensitivity_gives_sobol_indices_and_measurement_uncertainty(tmp_path, c
 
 
 def test_run_femur_fe_passes_the_load_model_and_direction_through():
-    """The Fig. 6.12 comparison of docs/model.md: run_femur_fe(pressure=..., direction_angle_deg=...)."""
+    """The Fig. 6.12 comparison of docs/model.md: run_femur_fe(load_model=..., direction_angle_deg=...)."""
     import numpy as np
 
     from hipfrac_core.assessment import assess
@@ -204,15 +204,15 @@ def test_run_femur_fe_passes_the_load_model_and_direction_through():
     kw = dict(mesh=a.fe["subject_specific"].mesh, neck_abmd_g_cm2=a.patient.neck_abmd_g_cm2)
     uni = run_femur_fe(a.hip_image, a.geometry, impact_force_n=F, joint_force_n=J, **kw)
     assert uni.fri == pytest.approx(a.fe["subject_specific"].fri, rel=1e-12)  # the default is unchanged
-    nor = run_femur_fe(a.hip_image, a.geometry, impact_force_n=F, joint_force_n=J, pressure="normal", **kw)
+    nor = run_femur_fe(a.hip_image, a.geometry, impact_force_n=F, joint_force_n=J, load_model="normal", **kw)
     d = nor.to_dict()["loads"]
-    assert d["pressure"] == "normal" and max(d["residual_tangential_N"].values()) < 1e-6 * F
+    assert d["load_model"] == "normal" and max(d["residual_tangential_N"].values()) < 1e-6 * F
     assert nor.fri["neck"] != pytest.approx(uni.fri["neck"], rel=1e-3)
     tilted = run_femur_fe(a.hip_image, a.geometry, impact_force_n=F, joint_force_n=J, direction_angle_deg=20.0, **kw)
     f0, f20 = np.asarray(uni.loads.forces_n["trochanter"]), np.asarray(tilted.loads.forces_n["trochanter"])
     cos = float(f0 @ f20 / (np.linalg.norm(f0) * np.linalg.norm(f20)))
     assert cos == pytest.approx(np.cos(np.radians(20.0)), abs=1e-9)
-    for bad in (dict(pressure="curved"), dict(direction_angle_deg=95.0), dict(direction_angle_deg=float("nan")),
-                dict(pressure="normal", element="p2")):
+    for bad in (dict(load_model="curved"), dict(direction_angle_deg=95.0), dict(direction_angle_deg=float("nan")),
+                dict(load_model="normal", element="p2")):
         with pytest.raises(InputError):
             run_femur_fe(a.hip_image, a.geometry, impact_force_n=F, joint_force_n=J, **{**kw, **bad})
