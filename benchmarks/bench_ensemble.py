@@ -6,9 +6,13 @@ body level, segmentation, three FE load cases), and the best of
 ``--repeat`` ensembles (:func:`hipfrac_core.ensemble.run_ensemble`, default
 prior, Sobol', including building the FE unit solutions).  Prints both times,
 the split of the ensemble (setup / members) and the ratio ensemble /
-assessment.  Target: ratio <= 10 for n = 1000.
+assessment.  Target: ratio <= 10 for n = 1000.  ``--load-model normal``
+assesses the case with the normal-pressure load (``FEOptions``), which the
+ensemble then uses too: each member's pressure is rebuilt for its force
+direction (:mod:`hipfrac_core.ensemble.superposition`), so its cost per member
+is higher than the uniform path's.
 
-    .venv/bin/python benchmarks/bench_ensemble.py [--n 1000] [--repeat 3]
+    .venv/bin/python benchmarks/bench_ensemble.py [--n 1000] [--repeat 3] [--load-model normal]
 """
 from __future__ import annotations
 
@@ -23,6 +27,7 @@ sys.path.insert(0, str(ROOT))
 from hipfrac_core.assessment import assess  # noqa: E402
 from hipfrac_core.demo import demo_patient  # noqa: E402
 from hipfrac_core.ensemble import run_ensemble  # noqa: E402
+from hipfrac_core.options import AssessOptions, FEOptions  # noqa: E402
 
 
 def main(argv=None) -> int:
@@ -30,13 +35,15 @@ def main(argv=None) -> int:
     ap.add_argument("--n", type=int, default=1000)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--method", default="sobol", choices=("sobol", "mc"))
+    ap.add_argument("--load-model", default="uniform", choices=("uniform", "normal"))
     args = ap.parse_args(argv)
     patient = demo_patient()
-    assess(patient)  # warm-up: imports, caches
+    options = AssessOptions(fe=FEOptions(load_model=args.load_model))
+    assess(patient, options=options)  # warm-up: imports, caches
     t_single, a = float("inf"), None
     for _ in range(args.repeat):
         t0 = time.perf_counter()
-        a = assess(patient)
+        a = assess(patient, options=options)
         t_single = min(t_single, time.perf_counter() - t0)
     t_ens, r = float("inf"), None
     for i in range(args.repeat):
@@ -45,6 +52,7 @@ def main(argv=None) -> int:
         t_ens = min(t_ens, time.perf_counter() - t0)
     d = r.to_dict()
     rois = sorted({roi for c in d["load_cases"].values() for roi in c})
+    print(f"load model: {d['fe']['load_model']} ({d['fe']['element']}, {d['fe']['n_elements']} elements)")
     print(f"members: {r.n} ({args.method}), load cases: {', '.join(d['load_cases'])}, ROIs: {', '.join(rois)}")
     print(f"single-fall assessment (best of {args.repeat}): {t_single:.3f} s")
     print(f"ensemble (best of {args.repeat}):               {t_ens:.3f} s  "

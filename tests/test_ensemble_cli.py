@@ -94,18 +94,27 @@ def test_no_ensemble_no_object_and_the_case_hash_of_before():
         AssessOptions(ensemble_n=N, fall_prior=other).model_options()
 
 
-def test_a_zero_spread_prior_reproduces_the_single_fall(tmp_path, capsys):
+@pytest.mark.parametrize("load_model", ["uniform", "normal"])
+def test_a_zero_spread_prior_reproduces_the_single_fall(load_model, tmp_path, capsys):
+    """Through run_case: the ensemble is loaded with the case's FE options (``--load-model``)."""
     prior = json.loads(DEFAULT_PRIOR_PATH.read_text())
     prior["scale"] = 0.0
     f = tmp_path / "zero.json"
     f.write_text(json.dumps(prior))
-    rc, out, _ = _run(capsys, _argv(tmp_path / "out", "--ensemble", "8", "--fall-prior", str(f)))
+    rc, out, _ = _run(capsys, _argv(tmp_path / "out", "--ensemble", "8", "--fall-prior", str(f),
+                                    "--load-model", load_model))
     assert rc == 0
-    for roi, v in out["fri"]["subject_specific"].items():
-        s = out["ensemble"]["load_cases"]["subject_specific"][roi]
-        assert s["fri_quantiles"]["5"] == pytest.approx(v, rel=1e-9)
-        assert s["fri_quantiles"]["95"] == pytest.approx(v, rel=1e-9)
-        assert s["p_fri_gt_1"] == float(v > 1)
+    e = out["ensemble"]
+    assert e["fe"]["load_model"] == load_model and e["fe"]["element"] == "p1"
+    for case in ("subject_specific", "fixed_head"):
+        for roi, v in out["fri"][case].items():
+            s = e["load_cases"][case][roi]
+            assert s["fri_quantiles"]["5"] == pytest.approx(v, rel=1e-9)
+            assert s["fri_quantiles"]["95"] == pytest.approx(v, rel=1e-9)
+            assert s["p_fri_gt_1"] == float(v > 1)
+    rep = json.loads((tmp_path / "out" / "report.json").read_text())
+    validate_report(rep)
+    assert rep["ensemble"]["fe"] == e["fe"]
 
 
 def _prior_file(tmp_path, change):

@@ -83,6 +83,12 @@ class MemberResults:
 class EnsembleContext:
     """What every member shares: body, single-fall result, FE superposition, centre of the prior.
 
+    The FE model is the case's: ``assessment.options.fe``
+    (:class:`~hipfrac_core.options.FEOptions`: element, load model, mesh
+    size, yield law) as realised in ``assessment.fe["subject_specific"]``
+    (its mesh, E, yield stress, thickness); ``fe_record`` names them in the
+    ensemble's JSON.
+
     Build once per assessment (:meth:`from_assessment`) and evaluate any
     number of members with :meth:`evaluate` (also used by
     :mod:`~hipfrac_core.ensemble.sensitivity`).
@@ -100,15 +106,34 @@ class EnsembleContext:
         self.centre = Centre(fall=self.options.fall, stt_m=float(self.body.stt_m),
                              stt_source=str(assessment.body.setup.stt_source), sex=self.body.sex)
         fe = assessment.fe["subject_specific"]
-        self.superposition = superposition or FESuperposition.from_fe(fe, assessment.geometry.lateral_direction)
+        # The case's FE options, not the ensemble's own: the members are loaded as the single fall
+        # (element, mesh, load model, yield law); the FE result must be the one these options made.
+        self.fe_options = fe_opts = assessment.options.fe
+        own = getattr(fe.loads, "load_model", "uniform")
+        if fe.element != fe_opts.element or own != fe_opts.load_model:
+            raise InputError(f"the assessment's FE result ({fe.element}, {own} load) is not what its options ask "
+                             f"for ({fe_opts.element}, {fe_opts.load_model} load)")
+        if superposition is None:
+            superposition = FESuperposition.from_fe(fe, assessment.geometry.lateral_direction,
+                                                    load_model=fe_opts.load_model)
+        elif (superposition.load_model, superposition.element) != (fe_opts.load_model, fe_opts.element):
+            raise InputError(f"the given FE superposition ({superposition.element}, {superposition.load_model} "
+                             f"load) is not the case's ({fe_opts.element}, {fe_opts.load_model})")
+        self.superposition = superposition
+        self.fe_record = {"element": fe.element, "load_model": fe_opts.load_model,
+                          "max_area_mm2": fe.mesh.max_area_mm2, "yield_law": fe.yield_law,
+                          "n_elements": int(fe.mesh.n_elements)}
         self.single_forces = (float(self.level.peak_impact_force_n), float(self.level.joint_force_at_peak_n))
-        if level is None:
-            self.single_fri = {"subject_specific": {r: float(fe.fri[r]) for r in ROI_NAMES}}
-        else:
-            ss = self.superposition.fri("subject_specific", [self.single_forces[0]], [self.single_forces[1]])
-            self.single_fri = {"subject_specific": {r: float(v[0]) for r, v in ss.items()}}
-        ff = self.superposition.fri("fixed_head", [self.single_forces[0]])
-        self.single_fri["fixed_head"] = {r: float(v[0]) for r, v in ff.items()}
+        same = {"subject_specific": fe, "fixed_head": assessment.fe.get("fixed_head")} if level is None else {}
+        self.single_fri = {}
+        for case in ENSEMBLE_CASES:
+            if same.get(case) is not None:
+                # the single fall's own load case of the same name (pipeline.load_cases)
+                self.single_fri[case] = {r: float(same[case].fri[r]) for r in ROI_NAMES}
+            else:  # another body level (uncertainty.py): the single fall of that level, by superposition
+                v = self.superposition.fri(case, [self.single_forces[0]],
+                                           [self.single_forces[1]] if case == "subject_specific" else None)
+                self.single_fri[case] = {r: float(x[0]) for r, x in v.items()}
 
     @classmethod
     def from_assessment(cls, assessment, superposition: FESuperposition | None = None) -> "EnsembleContext":
@@ -201,7 +226,9 @@ class RoiSummary:
 @dataclass(frozen=True)
 class EnsembleResult:
     """Result of :func:`run_ensemble`: ``summary[case][roi]`` (:class:`RoiSummary`), the members and
-    their results (for sensitivity and plots), the resolved prior and the sampling settings."""
+    their results (for sensitivity and plots), the resolved prior, the sampling settings and ``fe``,
+    the FE model the members were loaded with (the case's: element, load model, mesh size in mm^2,
+    yield law, number of elements)."""
 
     n: int
     seed: int
@@ -215,6 +242,7 @@ class EnsembleResult:
     replicate: np.ndarray
     adaptive: bool = False
     timing_s: Mapping[str, float] = field(default_factory=dict)
+    fe: Mapping[str, object] = field(default_factory=dict)
 
     def to_dict(self) -> dict:
         """The issue's JSON (no timings: the same seed gives the same object)."""
@@ -227,6 +255,7 @@ class EnsembleResult:
         return {
             "n": self.n, "seed": self.seed, "method": self.method, "adaptive": self.adaptive,
             "threshold": self.threshold,
+            "fe": dict(self.fe),
             "prior": self.prior.to_dict(),
             "dimensions": [list(d) for d in self.dimensions],
             "load_cases": {c: {roi: s.to_dict() for roi, s in v.items()} for c, v in self.summary.items()},
@@ -377,5 +406,5 @@ def run_ensemble(assessment, n: int = 1000, prior: FallPrior | None = None, seed
     summary = _summaries(ctx, res, rep, method, threshold)
     return EnsembleResult(n=members.n, seed=int(seed), method=method, threshold=float(threshold), prior=pr,
                           dimensions=dims, summary=summary, members=members, results=res, replicate=rep,
-                          adaptive=bool(adaptive),
+                          adaptive=bool(adaptive), fe=dict(ctx.fe_record),
                           timing_s={"setup": t1 - t0, "members": t2 - t1, "total": time.perf_counter() - t0})

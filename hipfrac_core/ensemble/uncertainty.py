@@ -17,8 +17,12 @@ time, and reports the median FRI per load case and ROI:
                    accuracy of DXA bone dimensions (0.6-1.2 %, Sievanen et
                    al. 1994, Calcif Tissue Int 54:101); femur level re-run.
 
-The body level of the assessment is reused for the femur variants
-(``assess(..., body=...)``).  Units: FRI dimensionless, deltas in FRI.
+Every variant is the case with one input moved: the same
+:class:`~hipfrac_core.options.AssessOptions`, so the same FE model (element,
+load model, mesh size, yield law; ``options.fe``) as the assessment and its
+ensemble.  The femur variants are assessed through one
+:class:`~hipfrac_core.stages.StageGraph`, which computes their common body
+level once.  Units: FRI dimensionless, deltas in FRI.
 """
 from __future__ import annotations
 
@@ -71,6 +75,7 @@ def measurement_uncertainty(assessment, *, n: int = 256, seed: int = 0, prior=No
     from hipfrac_core.ensemble.ensemble import EnsembleContext, run_ensemble
     from hipfrac_core.ensemble.prior import FallPrior
     from hipfrac_core.femur.geometry import Correction
+    from hipfrac_core.stages import StageGraph
 
     bad = sorted(set(factors) - set(FACTORS))
     if bad:
@@ -80,6 +85,7 @@ def measurement_uncertainty(assessment, *, n: int = 256, seed: int = 0, prior=No
     baseline = _medians(run_ensemble(assessment, n=n, prior=pr, seed=seed, method=method, context=ctx))
     a = assessment
     geom = a.geometry
+    graph = StageGraph()
     errors: dict[str, float] = {}
     medians = {}
     for f in factors:
@@ -118,8 +124,10 @@ def measurement_uncertainty(assessment, *, n: int = 256, seed: int = 0, prior=No
                     errors["pixel_spacing_rel"] = spacing_rel
                     sp = a.hip_image.spacing_mm * (1 + sgn * spacing_rel)
                     patient, corr, opts = a.patient, a.corrections, dataclasses.replace(a.options, hip_spacing_mm=sp)
-                # none of these inputs enters the body level: reuse it (assess checks its inputs hash)
-                av = assess(patient, options=opts, corrections=corr, body=a.body)
+                # none of these inputs enters the body level: one stage graph for all variants computes it
+                # once and reuses it (its key is the body's own inputs, hipfrac_core.stages); the case's
+                # options -- FE element, load model, mesh size, yield law -- are the variant's too
+                av = assess(patient, options=opts, corrections=corr, graph=graph)
                 if not av:
                     raise InputError(f"the {f} variant ({side}) failed: {av.failed_step}: {av.reason}")
                 v = EnsembleContext(av)
