@@ -94,18 +94,27 @@ def test_no_ensemble_no_object_and_the_case_hash_of_before():
         AssessOptions(ensemble_n=N, fall_prior=other).model_options()
 
 
-def test_a_zero_spread_prior_reproduces_the_single_fall(tmp_path, capsys):
+@pytest.mark.parametrize("load_model", ["uniform", "normal"])
+def test_a_zero_spread_prior_reproduces_the_single_fall(load_model, tmp_path, capsys):
+    """Through run_case: the ensemble is loaded with the case's FE options (``--load-model``)."""
     prior = json.loads(DEFAULT_PRIOR_PATH.read_text())
     prior["scale"] = 0.0
     f = tmp_path / "zero.json"
     f.write_text(json.dumps(prior))
-    rc, out, _ = _run(capsys, _argv(tmp_path / "out", "--ensemble", "8", "--fall-prior", str(f)))
+    rc, out, _ = _run(capsys, _argv(tmp_path / "out", "--ensemble", "8", "--fall-prior", str(f),
+                                    "--load-model", load_model))
     assert rc == 0
-    for roi, v in out["fri"]["subject_specific"].items():
-        s = out["ensemble"]["load_cases"]["subject_specific"][roi]
-        assert s["fri_quantiles"]["5"] == pytest.approx(v, rel=1e-9)
-        assert s["fri_quantiles"]["95"] == pytest.approx(v, rel=1e-9)
-        assert s["p_fri_gt_1"] == float(v > 1)
+    e = out["ensemble"]
+    assert e["fe"]["load_model"] == load_model and e["fe"]["element"] == "p1"
+    for case in ("subject_specific", "fixed_head"):
+        for roi, v in out["fri"][case].items():
+            s = e["load_cases"][case][roi]
+            assert s["fri_quantiles"]["5"] == pytest.approx(v, rel=1e-9)
+            assert s["fri_quantiles"]["95"] == pytest.approx(v, rel=1e-9)
+            assert s["p_fri_gt_1"] == float(v > 1)
+    rep = json.loads((tmp_path / "out" / "report.json").read_text())
+    validate_report(rep)
+    assert rep["ensemble"]["fe"] == e["fe"]
 
 
 def _prior_file(tmp_path, change):
@@ -191,7 +200,7 @@ def test_sensitivity_gives_sobol_indices_and_measurement_uncertainty(tmp_path, c
 
 
 def test_run_femur_fe_passes_the_load_model_and_direction_through():
-    """The Fig. 6.12 comparison of docs/model.md: run_femur_fe(pressure=..., direction_angle_deg=...)."""
+    """The Fig. 6.12 comparison of docs/model.md: run_femur_fe(load_model=..., direction_angle_deg=...)."""
     import numpy as np
 
     from hipfrac_core.assessment import assess
@@ -204,15 +213,15 @@ def test_run_femur_fe_passes_the_load_model_and_direction_through():
     kw = dict(mesh=a.fe["subject_specific"].mesh, neck_abmd_g_cm2=a.patient.neck_abmd_g_cm2)
     uni = run_femur_fe(a.hip_image, a.geometry, impact_force_n=F, joint_force_n=J, **kw)
     assert uni.fri == pytest.approx(a.fe["subject_specific"].fri, rel=1e-12)  # the default is unchanged
-    nor = run_femur_fe(a.hip_image, a.geometry, impact_force_n=F, joint_force_n=J, pressure="normal", **kw)
+    nor = run_femur_fe(a.hip_image, a.geometry, impact_force_n=F, joint_force_n=J, load_model="normal", **kw)
     d = nor.to_dict()["loads"]
-    assert d["pressure"] == "normal" and max(d["residual_tangential_N"].values()) < 1e-6 * F
+    assert d["load_model"] == "normal" and max(d["residual_tangential_N"].values()) < 1e-6 * F
     assert nor.fri["neck"] != pytest.approx(uni.fri["neck"], rel=1e-3)
     tilted = run_femur_fe(a.hip_image, a.geometry, impact_force_n=F, joint_force_n=J, direction_angle_deg=20.0, **kw)
     f0, f20 = np.asarray(uni.loads.forces_n["trochanter"]), np.asarray(tilted.loads.forces_n["trochanter"])
     cos = float(f0 @ f20 / (np.linalg.norm(f0) * np.linalg.norm(f20)))
     assert cos == pytest.approx(np.cos(np.radians(20.0)), abs=1e-9)
-    for bad in (dict(pressure="curved"), dict(direction_angle_deg=95.0), dict(direction_angle_deg=float("nan")),
-                dict(pressure="normal", element="p2")):
+    for bad in (dict(load_model="curved"), dict(direction_angle_deg=95.0), dict(direction_angle_deg=float("nan")),
+                dict(load_model="normal", element="p2")):
         with pytest.raises(InputError):
             run_femur_fe(a.hip_image, a.geometry, impact_force_n=F, joint_force_n=J, **{**kw, **bad})
