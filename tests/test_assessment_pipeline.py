@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 
 from hipfrac_core.assessment import Assessment, AssessOptions, FEOptions, Patient, assess
-from hipfrac_core.case import CaseInputs
-from hipfrac_core.stages import StageGraph
 from hipfrac_core.body.route import BodyRoute
+from hipfrac_core.case import CaseInputs
 from hipfrac_core.demo import demo_patient
 from hipfrac_core.femur.geometry import Correction
+from hipfrac_core.stages import StageGraph
 
 
 @pytest.fixture(scope="module")
@@ -158,7 +158,6 @@ def test_failed_segmentation_is_falsy_and_says_why(demo, tmp_path):
 
 def test_case_hash_is_the_inputs(demo, tmp_path):
     """Same inputs -> same hash (path or loaded image alike); any changed input -> a new hash."""
-    from hipfrac_core.case import case_hash
 
     p, o = demo.patient, demo.options
     h = CaseInputs(p, o).hash

@@ -65,7 +65,7 @@ def test_hipfrac_assess_cli_and_its_errors(tmp_path, capsys):
                "--stt", "45", "--out", str(tmp_path), "--json", "--no-nonsubject-specific"])
     out = json.loads(capsys.readouterr().out)
     assert rc == 0, out
-    assert set(out["fri"]) == {"subject_specific", "regression"}
+    assert set(out["fri"]) == {"subject_specific", "fixed_head", "regression"}  # Figs. 5.6 and 6.12
     assert p["sex"] == "female"
     report = json.loads((tmp_path / "report.json").read_text())
     assert out["case_hash"] == report["case_hash"] and out["route"] == "de_leva"

@@ -445,7 +445,10 @@ def test_rename_fallback_without_renameat2(b_assessment, a_set, tmp_path, monkey
 def test_publishing_follows_a_symlinked_output_folder(b_assessment, a_set, tmp_path):
     real = _copy_set(a_set[0], tmp_path / "real")
     (tmp_path / "link").symlink_to(real)
-    files = report.write_report(b_assessment, tmp_path / "link")
+    with pytest.raises(OutputError, match="holds the report of another case"):
+        report.write_report(b_assessment, tmp_path / "link")  # B never replaces A's set unasked
+    assert _assert_complete_set(real, {a_set[1]})
+    files = report.write_report(b_assessment, tmp_path / "link", replace=True)
     assert (tmp_path / "link").is_symlink() and all(p.parent == real.resolve() for p in files.values())
     assert _assert_complete_set(real, {b_assessment.case_hash})
 
