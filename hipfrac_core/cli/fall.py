@@ -18,7 +18,7 @@ import argparse
 from hipfrac_core.cli.common import emit_json, load_cli_image, mm_option_m, positive_number, stt_option_m
 from hipfrac_core.errors import InputError
 
-__all__ = ["register", "run"]
+__all__ = ["register", "run", "HELP_DEFAULTS", "core_help_defaults"]
 
 #: Fall options -> the key of their default in the core: the initial
 #: conditions are ``THESIS_INITIAL_CONDITIONS`` (Section 4.2), the rest
@@ -29,25 +29,40 @@ _FALL_FIELDS = {"kappa": "kappa_deg", "torques": "torques", "contact": "contact"
                 "drop_height": "drop_height_m", "recording": "recording"}
 
 
+#: The core's defaults as ``--help`` shows them, kept here so that ``hipfrac fall --help`` does not import
+#: the dynamics (about 0.5 s: sympy-generated equations, scipy's integrators).  The values are the core's:
+#: :func:`core_help_defaults` reads them from the core and ``tests/test_public_api.py`` checks the two agree.
+HELP_DEFAULTS = {"alpha": "9.78", "beta": "4.13", "gamma": "12.7", "alpha_rate": "46.9", "beta_rate": "23.5",
+                 "gamma_rate": "37.2", "kappa": "0", "torques": "passive", "contact": "surface", "t_max": "2",
+                 "kc": "stt"}
+
+
+def core_help_defaults() -> dict[str, str]:
+    """:data:`HELP_DEFAULTS` computed from the core (imports the dynamics; for the test that keeps them equal)."""
+    import dataclasses
+
+    from hipfrac_core.body.fall import THESIS_INITIAL_CONDITIONS, FallOptions
+    from hipfrac_core.body.level import BodyLevelOptions
+
+    def text(v) -> str:
+        return f"{v:g}" if isinstance(v, float) else str(v)
+
+    out = {dest: text(THESIS_INITIAL_CONDITIONS[key]) for dest, key in _INITIAL.items()}
+    fall = {f.name: f.default for f in dataclasses.fields(FallOptions)}
+    out.update({dest: text(fall[_FALL_FIELDS[dest]]) for dest in ("kappa", "torques", "contact", "t_max")})
+    out["kc"] = text(next(f.default for f in dataclasses.fields(BodyLevelOptions) if f.name == "kc_source"))
+    return out
+
+
 class _CoreDefaultsHelp(argparse.HelpFormatter):
-    """Shows the core's defaults in ``--help`` without importing the dynamics when the parser is built."""
+    """Shows the core's defaults (:data:`HELP_DEFAULTS`) in ``--help``."""
 
     def _get_help_string(self, action):  # the hook argparse's own ArgumentDefaultsHelpFormatter uses
         text = action.help or ""
         if action.dest in _INITIAL:
-            from hipfrac_core.body.fall import THESIS_INITIAL_CONDITIONS
-
-            return f"{text} (default {THESIS_INITIAL_CONDITIONS[_INITIAL[action.dest]]:g}, Section 4.2)"
-        if action.dest in ("kappa", "torques", "contact", "t_max", "kc"):
-            import dataclasses
-
-            from hipfrac_core.body.fall import FallOptions
-            from hipfrac_core.body.level import BodyLevelOptions
-
-            cls, name = (BodyLevelOptions, "kc_source") if action.dest == "kc" else (FallOptions,
-                                                                                     _FALL_FIELDS[action.dest])
-            default = next(f.default for f in dataclasses.fields(cls) if f.name == name)
-            return f"{text} (default {default:g})" if isinstance(default, float) else f"{text} (default {default})"
+            return f"{text} (default {HELP_DEFAULTS[action.dest]}, Section 4.2)"
+        if action.dest in HELP_DEFAULTS:
+            return f"{text} (default {HELP_DEFAULTS[action.dest]})"
         return text
 
 

@@ -11,15 +11,12 @@ the GUI read too.  The
 patient is the pseudonymous key the store uses (``hipfrac qa add`` prints
 it); ``--patient-id`` derives it from a DICOM Patient ID with the store's
 salt (the ID is not stored).
-
-The lead registers this module in :mod:`hipfrac_core.cli` (``SUBCOMMANDS``).
 """
 from __future__ import annotations
 
 import argparse
 
 from hipfrac_core.cli.common import emit_json
-from hipfrac_core.store.visits import visit_rows
 
 __all__ = ["register", "run"]
 
@@ -37,7 +34,8 @@ def register(sub) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from hipfrac_core.errors import InputError
-    from hipfrac_core.store import Store
+    from hipfrac_core.store import Store  # SQLAlchemy: only when the command runs
+    from hipfrac_core.store.visits import visit_rows
 
     if (args.patient_key is None) == (args.patient_id is None):
         raise InputError("give either PATIENT_KEY or --patient-id (one of the two)")

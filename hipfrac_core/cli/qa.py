@@ -44,7 +44,6 @@ Subcommands (every one takes ``--db PATH|postgresql://...``, default
     of agreement for each pair of reviewers (``--json``: ``{"quantities":
     {Q: ...}, "skipped": {Q: reason}, "reference_load": ...}``).
 
-The lead registers this module in :mod:`hipfrac_core.cli` (``SUBCOMMANDS``).
 """
 from __future__ import annotations
 
