@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import threading
-import time
 
 import pytest
 
@@ -54,10 +53,10 @@ def test_background_ensemble_runs_after_the_change_not_inside_it(in_process, mon
     seen = []
     s.add_ensemble_listener(lambda status: seen.append((status.phase, status.n_shown,
                                                         threading.current_thread() is threading.main_thread())))
-    t0 = time.perf_counter()
     s.load_demo()
-    assert time.perf_counter() - t0 < 30
-    assert not any(main for _, _, main in seen)  # nothing of the ensemble ran in the caller's thread
+    # the behaviour is that nothing of the ensemble runs in the caller's thread (no wall-clock bound on
+    # load_demo: how fast it returns is for benchmarks/, not for a test)
+    assert not any(main for _, _, main in seen)
     done = s.wait_ensemble(120)
     assert done.phase == "done" and done.n_shown == 4 * ENSEMBLE_PREVIEW_N and done.case_hash == s.case_hash()
     phases = [p for p, _, _ in seen]

@@ -3,10 +3,16 @@
 Each runs ``python -m hipfrac_core.cli ...`` in a child process whose address
 space is capped at 4 GB (``RLIMIT_AS`` set in ``preexec_fn``) and asserts:
 exit 2, no traceback, one ``hipfrac: error:`` line naming the limit, under
-10 s wall-clock (``time.monotonic`` around the child), and the child's own
-peak RSS (``os.wait4``'s rusage, i.e. what ``RUSAGE_CHILDREN`` reports for
-that one child) below 4 GB.  The child's CPU time is in every message so a
-slow run on a loaded machine can be told from slow code.
+10 s of the child's CPU time (user + system, from ``os.wait4``'s rusage), and
+the child's own peak RSS (the same rusage, i.e. what ``RUSAGE_CHILDREN``
+reports for that one child) below 4 GB.
+
+The bound is CPU time, not wall-clock: "refused fast" is the behaviour (a
+runaway input must be stopped before it costs minutes of work), and CPU time
+measures the work the child did whatever else the machine is running.  A
+wall-clock bound failed in a fresh clone on a loaded machine (10.83 s wall for
+3.60 s CPU).  How fast on an idle machine is for ``benchmarks/``.  The wall
+time is still in every message (and ``record_property``) for the log.
 
 The inputs are built without holding their pixels in this process (see
 ``conftest.py``): a 20000 x 20000 PNG of 389 kB, 15000 x 15000 deflated
@@ -23,7 +29,10 @@ import tests.reliability.catalogue_tools as _h
 GB, PERSON, copy_input, run_hipfrac = _h.GB, _h.PERSON, _h.copy_input, _h.run_hipfrac
 
 AS_LIMIT = 4 * GB
-WALL_LIMIT_S = 10.0
+# issue 12's "refused within 10 s", as CPU seconds of the child (see the module docstring)
+CPU_LIMIT_S = 10.0
+# only stops a hung child (it is killed and the test fails on its exit code); not a speed assertion
+HUNG_TIMEOUT_S = 600.0
 RSS_LIMIT = 4 * GB
 
 WORST = {
@@ -55,7 +64,7 @@ def test_worst_input_refused_fast_and_small(name, cat_inputs, tmp_path, record_p
     d = tmp_path / "case"
     d.mkdir()
     argv = build(d, cat_inputs)
-    run = run_hipfrac(argv, cwd=d, rlimit_as_bytes=AS_LIMIT, timeout=60.0)
+    run = run_hipfrac(argv, cwd=d, rlimit_as_bytes=AS_LIMIT, timeout=HUNG_TIMEOUT_S)
     record_property("seconds", round(run.seconds, 2))
     record_property("peak_rss_MB", round(run.maxrss_bytes / 2**20))
     record_property("cpu_seconds", round(run.cpu_seconds, 2))
@@ -66,6 +75,6 @@ def test_worst_input_refused_fast_and_small(name, cat_inputs, tmp_path, record_p
     lines = run.stderr_lines
     assert len(lines) == 1 and lines[0].startswith("hipfrac: error: "), facts + run.describe()
     assert re.search(pattern, lines[0]), facts + lines[0]
-    assert run.seconds < WALL_LIMIT_S, facts + "(over the 10 s acceptance bound)"
+    assert run.cpu_seconds < CPU_LIMIT_S, facts + "(over the 10 s CPU acceptance bound)"
     assert run.maxrss_bytes < RSS_LIMIT, facts
     assert not (d / "report").exists(), "a refused assess created its output folder"
