@@ -1,0 +1,137 @@
+"""Root conftest: the test tiers.
+
+``pytest -m "not slow"`` is the fast tier for development; the README's
+``pytest -n 2`` runs everything (the CI tier).  A test is ``slow`` when it
+drives a browser, executes the notebooks, runs the subprocess bad-input
+catalogue, starts a Dask cluster or a PostgreSQL server, or was measured to
+take more than a few seconds (``--durations``; the default ``addopts`` print
+the 15 slowest of every run).
+
+The marks are added here, at collection, by path, by fixture and by node id,
+so that a test file need not be edited to be put in the right tier (and a new
+test in a slow folder, or one that asks for a slow fixture, is slow without
+anyone remembering to mark it).  An explicit ``@pytest.mark.slow`` in a test
+file still works.  Every reason a test is slow is also a marker of its own
+(``browser``, ``notebook``, ``catalogue``, ``dask``, ``postgres``), so
+``-m "not browser"`` etc. select by cause; all are registered in
+``pyproject.toml`` (``--strict-markers``).
+"""
+from __future__ import annotations
+
+import inspect
+import re
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+# --------------------------------------------------------------------------- by path (relative to the repository)
+SLOW_PATHS: dict[str, str] = {
+    "tests/ui/": "browser",  # playwright + Debian's chromium against a hipapp server
+    "tests/test_notebooks.py": "notebook",  # executes every notebook in a kernel
+    "tests/reliability/test_bad_input_catalogue.py": "catalogue",  # ~140 subprocesses of the CLI
+    "tests/reliability/test_resource_limits.py": "catalogue",  # subprocesses under RLIMIT_AS
+    "notebooks/": "notebook",  # nbmake's items, when run with --nbmake
+}
+
+# --------------------------------------------------------------------------- by fixture
+SLOW_FIXTURES: dict[str, str] = {
+    "browser": "browser",
+    "page": "browser",
+    "app_server": "browser",  # a hipapp (Panel) server in a subprocess
+    "app_server_class": "browser",
+    "pg_server": "postgres",  # starts a throwaway PostgreSQL cluster (initdb + pg_ctl)
+    "pg_url": "postgres",
+}
+
+# ``db`` is parametrised over the engines; its "postgresql" case asks for pg_url at run time
+# (request.getfixturevalue), so it is found by its parameter, not by its fixture names.
+SLOW_PARAMS: dict[tuple[str, str], str] = {
+    ("db", "postgresql"): "postgres",
+}
+
+# --------------------------------------------------------------------------- by node id (measured)
+# Tests measured to take more than 5 s of their own (the call, not a module fixture they share with fast
+# tests), with ``pytest -n 1 -m "not slow" --durations=0`` per folder on 2 cores shared with another run
+# (2026-12-21: the fast tier's folders summed to about 420 s before these were moved out).  A key is
+# ``path::test_name`` and covers every parametrisation of the test; ``tests/test_tiers.py`` checks that
+# each names a test that exists.  Keep each with its reason and its measured time.
+SLOW_NODE_IDS: dict[str, str] = {
+    # a whole demo assessment, then the background ensemble to its end (21.7 s thread, 19.3 s process)
+    "tests/hipapp/test_hipapp_ensemble.py::test_background_ensemble_runs_after_the_change_not_inside_it": "slow",
+    "tests/hipapp/test_hipapp_ensemble.py::test_ensemble_summary_for_the_demo_and_after_a_head_circle_correction":
+        "slow",  # 5.6 s
+    # GUI exports filed as visits: two or more assessments and reports each (17.3 s, 16.0 s, 7.9 s, 7.8 s)
+    "tests/hipapp/test_history.py::test_two_exports_make_a_history_and_the_second_report_has_the_trend": "slow",
+    "tests/hipapp/test_history.py::test_the_report_step_exports_into_the_record_and_the_patient_step_relists":
+        "slow",
+    "tests/hipapp/test_history.py::test_an_export_that_cannot_be_written_files_no_visit": "slow",
+    "tests/hipapp/test_history.py::test_a_scan_without_a_patient_id_has_no_history": "slow",
+    "tests/hipapp/test_hipapp_app.py::test_report_written_into_the_chosen_folder_only": "slow",  # 10.0 s
+    "tests/store/test_assess_history.py::test_two_visits_make_a_history_under_a_keyed_hash": "slow",  # 7.3 s
+    # Sobol sensitivity ensembles: through the CLI (16.8 s), and with the case's FE options (6.4 s)
+    "tests/test_ensemble_cli.py::test_sensitivity_gives_sobol_indices_and_measurement_uncertainty": "slow",
+    "tests/ensemble/test_normal_ensemble.py::test_variants_and_sobol_run_with_the_case_fe_options": "slow",
+    # starts a 2-worker LocalCluster through a helper (_queue(..., 2, ...)), which _starts_dask does not read
+    "tests/qa/test_qa_cli.py::test_queue_a_manifest_on_two_dask_workers": "dask",
+}
+
+
+def _measured_slow(rel: str, nodeid: str) -> list[str]:
+    """SLOW_NODE_IDS' reason for the test ``nodeid`` in the file ``rel`` (whatever the rootdir), if listed."""
+    name = nodeid.split("::", 1)[-1].split("[", 1)[0]  # every parametrisation of a listed test
+    key = f"{rel}::{name}"
+    return [SLOW_NODE_IDS[key]] if key in SLOW_NODE_IDS else []
+
+
+# --------------------------------------------------------------------------- by source: a Dask cluster
+# A test whose own source starts a Dask LocalCluster (directly, or through run_cohort / the cohort
+# command with workers > 0) is slow, wherever it is.  Helpers called by the test are not read: those
+# tests are in SLOW_NODE_IDS.
+_DASK_SOURCE = re.compile(r"LocalCluster\(|\bworkers=[1-9]\d*\s*[,)]|[\"']--workers[\"'],\s*[\"'][1-9]")
+
+
+def _starts_dask(item) -> bool:
+    fn = getattr(item, "function", None)
+    if fn is None:
+        return False
+    try:
+        src = inspect.getsource(fn)
+    except (OSError, TypeError):
+        return False
+    body = src.split(":\n", 1)[-1] if src.lstrip().startswith("@") else src  # not the decorators' arguments
+    return bool(_DASK_SOURCE.search(body))
+
+
+def _relpath(item) -> str:
+    try:
+        return Path(str(item.path)).resolve().relative_to(ROOT).as_posix()
+    except ValueError:
+        return Path(str(item.path)).as_posix()
+
+
+def slow_reasons(item) -> list[str]:
+    """Why ``item`` is slow (marker names), empty when it belongs to the fast tier."""
+    why: list[str] = []
+    rel = _relpath(item)
+    why += [m for p, m in SLOW_PATHS.items() if rel == p or (p.endswith("/") and rel.startswith(p))]
+    names = set(getattr(item, "fixturenames", ()))
+    why += [m for f, m in SLOW_FIXTURES.items() if f in names]
+    params = getattr(getattr(item, "callspec", None), "params", {})
+    why += [m for (k, v), m in SLOW_PARAMS.items() if params.get(k) == v]
+    why += _measured_slow(rel, item.nodeid)
+    if rel.endswith(".ipynb"):
+        why.append("notebook")
+    if _starts_dask(item):
+        why.append("dask")
+    return list(dict.fromkeys(why))
+
+
+@pytest.hookimpl(tryfirst=True)  # before the -m deselection of pytest's mark plugin
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        for why in slow_reasons(item):
+            if why != "slow":
+                item.add_marker(getattr(pytest.mark, why))
+            item.add_marker(pytest.mark.slow)
