@@ -239,20 +239,20 @@ def _sql_words(exc) -> str:
 
 
 def warm_up(*, demo: bool = True) -> float:
-    """Compute the demo patient and render every view once (fills the shared
-    step caches and HoloViews/Bokeh's lazy imports), so the first browser
-    session is fast.  Returns the seconds spent; never raises."""
+    """Compute the demo patient and render every view once (the core's and HoloViews/Bokeh's lazy imports,
+    the segmentation's pixel-keyed prefix cache), and start the ensemble process, so the first browser
+    session is fast.  No result is shared with a session: each has its own stage graph.  Returns the
+    seconds spent; never raises."""
     import time
 
     from bokeh.document import Document
 
     t0 = time.perf_counter()
     try:
-        app = App(state=AppState(), demo=False)  # no background ensemble: computed here, into the shared cache
+        start_ensemble_process()  # spawns and imports while the demo is computed here
+        app = App(state=AppState(), demo=False)  # a throw-away session: its graph goes with it
         if demo:
             app.load_demo_now()
-            app.state.compute_ensemble()
-        start_ensemble_process()
         for view in app.views.values():
             if view is app.views["animation"]:
                 continue

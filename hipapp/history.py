@@ -4,7 +4,9 @@ Only when the app has a case store (``hipapp --db DB``): without one
 nothing is looked up or written.  :class:`PatientHistory` is a param model
 (it never imports panel); the Patient step lists :meth:`PatientHistory.visits_for`,
 the Report step's exports (written to a folder or downloaded) go through
-:meth:`PatientHistory.export` / :meth:`PatientHistory.report_bytes`.
+:meth:`PatientHistory.export` / :meth:`PatientHistory.report_bytes`, which
+file the visit through :func:`hipfrac_core.use_case.run_case`'s ``db=`` (the
+one filing path: once per case hash, withdrawn if the report fails).
 
 The patient is pseudonymous, as in ``hipfrac assess --db``: the key the
 user typed, else the store's keyed hash of the hip scan's DICOM Patient ID
@@ -25,10 +27,9 @@ from typing import Any
 
 import param
 
-from hipfrac_core.errors import HipfracError, InputError
-from hipfrac_core.report import Trend
+from hipfrac_core.errors import HipfracError
 from hipfrac_core.store import Store
-from hipfrac_core.store.visits import record_assessment, visit_rows
+from hipfrac_core.store.visits import visit_rows
 
 __all__ = ["PatientHistory", "HistoryListing", "NO_PATIENT_ID", "history_of"]
 
@@ -121,81 +122,39 @@ class PatientHistory(param.Parameterized):
             note = f"{len(visits)} visit{'s' if len(visits) != 1 else ''} of this patient stored."
         return HistoryListing(True, visits, note)
 
-    def record(self, state, assessment) -> Trend:
-        """Add ``assessment`` (of the loaded case) to the patient's record; return the patient's trend.
-
-        A case already stored for the patient (the same case hash: the same
-        inputs) is not added again -- writing and downloading the same report
-        is one visit.
-
-        Raises
-        ------
-        InputError
-            No store, an incomplete assessment, or no key to file it under.
-        """
-        return self._record(state, assessment)[0]
-
-    def _record(self, state, assessment) -> tuple[Trend, int | None]:
-        """:meth:`record`, and the id of the stored assessment (None when the case was stored already)."""
-        if not self.enabled:
-            raise InputError("no case store is open: start hipapp with a case store to keep a patient history")
-        if not assessment:
-            raise InputError("the assessment is incomplete, so it is not added to the patient's record")
-        key, pid = self._patient(state)
-        if key is None and pid is None:
-            raise InputError(NO_PATIENT_ID)
-        with Store(self.db) as store:
-            known = key if key is not None else store.patient_key(pid)
-            rows = visit_rows(store, known)
-            added = not any(r["case_hash"] == assessment.case_hash for r in rows)
-            aid = None
-            if added:
-                key, aid = record_assessment(store, assessment, patient_key=key, patient_id=pid)
-                rows = visit_rows(store, key)
-        if added:
-            self.recorded += 1
-        return Trend.from_history(rows, current_case_hash=assessment.case_hash), aid
-
     def can_record(self, state) -> bool:
         """Whether an export would be filed: a store, and a key or a Patient ID to file it under."""
         return self.enabled and self._patient(state) != (None, None)
 
-    def export(self, state, out_dir: str | None = None) -> tuple[dict[str, Path], Trend | None]:
-        """Write the report of the loaded case into ``out_dir`` (default: ``state.output_folder``), after
-        adding the assessment to the patient's record; the report has the trend with more than one visit.
+    def filing(self, state) -> dict[str, Any]:
+        """``run_case``'s filing arguments (``db``, ``patient_key``, ``patient_id``) for the loaded case, or {}."""
+        if not self.can_record(state):
+            return {}
+        key, pid = self._patient(state)
+        return {"db": self.db, "patient_key": key, "patient_id": pid}
 
-        :meth:`hipapp.state.AppState.export_report`, which files the assessment (:meth:`record`) after
-        checking the folder and before writing.  The trend is None when nothing was filed (see
-        :meth:`can_record`; an incomplete assessment is not filed either): the report is written all
-        the same, without a trend.
+    def _filed(self, run) -> dict[str, Any] | None:
+        visit = run.visit
+        if visit is not None and visit.get("new"):
+            self.recorded += 1
+        return None if visit is None else dict(visit)
+
+    def export(self, state, out_dir: str | None = None) -> tuple[dict[str, Path], dict[str, Any] | None]:
+        """Write the report of the loaded case into ``out_dir`` (default: the state's report folder), filing
+        the visit in the store when it can (:meth:`can_record`); ``(files, visit)``.
+
+        :func:`hipfrac_core.use_case.run_case` (through :meth:`hipapp.state.AppState.run_export`) files
+        the visit once per case hash, puts the trend into the report when the patient has more than one
+        visit, and withdraws the visit if the report cannot be written.  ``visit`` is None when nothing
+        was filed (no key, or an incomplete assessment): the report is written all the same, without a trend.
         """
-        return self._filed(state, lambda hook: state.export_report(out_dir, trend_for=hook))
+        run = state.run_export(out_dir, **self.filing(state))
+        return {k: Path(v) for k, v in run.files.items()}, self._filed(run)
 
-    def report_bytes(self, state) -> tuple[dict[str, bytes], Trend | None]:
-        """The report files as bytes keyed by suffix ("pdf", "json", "html"), as :meth:`export` writes them."""
-        return self._filed(state, lambda hook: state.report_bytes(trend_for=hook))
-
-    def _filed(self, state, write):
-        """``write(trend_for)`` with a hook that files the assessment when it can; ``(written, trend)``.
-
-        A visit filed for a report that then could not be written is withdrawn (a visit never stands
-        without its report), and the error goes on.
-        """
-        filed: list[tuple[Trend | None, int | None]] = []
-
-        def trend_for(a):
-            filed.append(self._record(state, a) if a and self.can_record(state) else (None, None))
-            return filed[-1][0]
-
-        try:
-            written = write(trend_for)
-        except BaseException:  # whatever stopped the writing (re-raised)
-            if filed and filed[-1][1] is not None:
-                with Store(self.db) as store:
-                    store.withdraw_assessment(filed[-1][1])
-                self.recorded -= 1
-            raise
-        return written, (filed[-1][0] if filed else None)
+    def report_bytes(self, state) -> tuple[dict[str, bytes], dict[str, Any] | None]:
+        """The report files as bytes keyed by suffix ("pdf", "json", "html"), filed as :meth:`export` files them."""
+        data, run = state.report_run_bytes(**self.filing(state))
+        return data, self._filed(run)
 
 
 #: One history model per case (AppState): the Patient and Report steps share the typed key and its listing.

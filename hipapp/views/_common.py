@@ -5,7 +5,7 @@ import html
 
 import panel as pn
 
-from ..state import INTERNAL_ERROR
+from ..state import COMPUTING, INTERNAL_ERROR
 
 __all__ = ["message_pane", "fmt", "table_html", "NumberField", "later", "session_doc", "from_thread"]
 
@@ -13,7 +13,7 @@ __all__ = ["message_pane", "fmt", "table_html", "NumberField", "later", "session
 def message_pane(text: str | None, *, kind: str | None = None) -> pn.pane.Alert:
     """An alert saying why a step has nothing to show: a missing earlier step (info) or a refusal or bug (danger)."""
     if kind is None:
-        waiting = text and text.startswith(("load a patient", "load a hip image", "needs"))
+        waiting = text and text.startswith(("load a patient", "load a hip image", "needs", COMPUTING))
         kind = "info" if waiting and INTERNAL_ERROR not in text else "danger"
     return pn.pane.Alert(html.escape(text or ""), alert_type=kind, visible=bool(text), sizing_mode="stretch_width")
 

@@ -33,7 +33,7 @@ from hipfrac_core.report.content import (
 )
 from hipfrac_core.report.figures import ROI_LABELS
 
-from ..state import AppState, EnsembleStatus
+from ..state import COMPUTING, AppState, EnsembleStatus, HipfracError
 from ._common import from_thread, session_doc, table_html
 
 __all__ = ["EnsembleView", "DISTRIBUTION_NAME", "DRIVERS_NAME", "driver_words", "driver_rows"]
@@ -93,6 +93,27 @@ def driver_rows(drivers) -> list[tuple[str, float]]:
     return sorted(rows, key=lambda r: -abs(r[1]))
 
 
+#: The core's words for the single fall, and what the Stress step says instead when the fall is not the
+#: thesis's standard one (its conditions are listed above the ensemble).
+_NOT_STANDARD = (("one standard sideways fall (thesis Section 4.2)", "one sideways fall with the conditions "
+                  "listed above"),
+                 ("single standard fall", "single fall"), ("standard single fall", "single fall"),
+                 ("Standard fall", "Single fall"))
+
+
+def _fall_words(text: str, standard: bool) -> str:
+    """``text`` as it is for the thesis's standard fall; else without "standard fall" in it.
+
+    >>> _fall_words("diamond: the single standard fall of the FRI table", False)
+    'diamond: the single fall of the FRI table'
+    """
+    if standard:
+        return text
+    for old, new in _NOT_STANDARD:
+        text = text.replace(old, new)
+    return text
+
+
 def _distribution_figure():
     factors = [(ROI_SHORT[r], CASE_SHORT[c]) for r in ROI_LABELS for c in CASES]
     fig = figure(x_range=FactorRange(*factors, group_padding=0.8), height=340, min_width=420,
@@ -107,7 +128,7 @@ def _distribution_figure():
              line_color="color", legend_field="case")
     fig.scatter(x="x", y="q50", source=src, marker="dash", size=28, line_color="color", line_width=2.5)
     fig.scatter(x="x", y="single", source=src, marker="diamond", size=13, fill_color="color", line_color="black",
-                legend_label="standard single fall (the FRI table)")
+                legend_label="standard single fall (the FRI table)", name="single-fall")
     fig.add_layout(Span(location=1.0, dimension="width", line_dash="dotted", line_color="black", line_width=1.2))
     fig.y_range.start = 0
     fig.xaxis.major_label_orientation = 0.6
@@ -159,8 +180,11 @@ class EnsembleView(pn.viewable.Viewer):
             "higher FRI; to the left, with a lower one. It ranks what matters for this patient; it is not a "
             "share of the spread.</p>", css_classes=["hipapp-ensemble-drivers-caption"],
             sizing_mode="stretch_width", styles={"font-size": "0.9em"})
+        self._single_legend = next(i for i in self.dist_fig.legend[0].items
+                                   if i.label.get("value", "").startswith("standard single fall"))
         self._shown = None
         self.state.add_ensemble_listener(self._on_status)
+        self.state.param.watch(lambda e: self._refresh(), ["revision"])
         self._refresh()
 
     # -- from the ensemble's thread ---------------------------------------------------------
@@ -180,14 +204,23 @@ class EnsembleView(pn.viewable.Viewer):
 
     # -- in the session ---------------------------------------------------------------------
     def _refresh(self):
-        st = self.state.ensemble_status
+        st = self.state.ensemble_status  # always the current case's (a status of other inputs is never shown)
         busy = st.phase in ("waiting", "preview")
         self.progress.visible = busy
         self.status.object = html.escape(self._status_words(st))
-        res = st.result
-        if res is not self._shown:
-            self._shown = res
-            self._draw(res, st)
+        standard = self._standard()
+        self.caption.object = ("<p>" + html.escape(_fall_words(ENSEMBLE_FIGURE_CAPTION, standard)) + "</p><p><b>"
+                               + html.escape(ENSEMBLE_CAVEAT) + "</b></p>")
+        key = (st.case_hash, st.phase, st.n_shown, standard)
+        if key != self._shown:
+            self._shown = key
+            self._draw(st.record if st.case_hash is not None else None, st, standard)
+
+    def _standard(self) -> bool:
+        try:
+            return self.state.fall_conditions()[0]
+        except HipfracError:
+            return False
 
     @staticmethod
     def _status_words(st: EnsembleStatus) -> str:
@@ -196,22 +229,19 @@ class EnsembleView(pn.viewable.Viewer):
         if st.phase == "failed":
             return f"The fall ensemble could not be computed: {st.message}"
         if st.phase == "waiting":
-            if st.result is None:
-                return f"Simulating {st.n_target} plausible falls of this patient..."
-            return (f"The inputs changed: simulating {st.n_target} falls again. The pictures below are still "
-                    "those of the previous inputs.")
+            return f"Simulating {st.n_target} plausible falls: {COMPUTING}"
         if st.phase == "preview":
             return (f"A first look from {st.n_shown} simulated falls; refining to {st.n_target} falls in the "
                     "background...")
         return f"{st.n_shown} simulated falls ({st.seconds:.1f} s)."
 
-    def _draw(self, res, st):
-        if res is None:
+    def _draw(self, d, st, standard=True):
+        if d is None:
             self._dist_src.data = {k: [] for k in self._dist_src.data}
             self._drivers_src.data = {"label": [], "rho": [], "color": []}
-            self.intro.object = self.share.object = self.prior.object = ""
+            self.share.object = self.prior.object = ""
+            self.intro.object = f"<p>{html.escape(COMPUTING)}</p>" if st.phase in ("waiting", "preview") else ""
             return
-        d = res.to_dict()
         data = {k: [] for k in ("x", "q5", "q25", "q50", "q75", "q95", "single", "color", "case")}
         top = 1.0
         for roi in ROI_LABELS:
@@ -229,7 +259,8 @@ class EnsembleView(pn.viewable.Viewer):
                 top = max(top, float(q["95"]), float(s["single_fall_fri"]))
         self._dist_src.data = data
         self.dist_fig.y_range.end = 1.5 * top  # room for the legend above the boxes
-        self.dist_fig.title.text = f"Fracture Risk Index over {res.n} simulated falls"
+        self.dist_fig.title.text = f"Fracture Risk Index over {d['n']} simulated falls"
+        self._single_legend.label = {"value": _fall_words("standard single fall (the FRI table)", standard)}
         rows = list(reversed(driver_rows(st.drivers)))  # Bokeh lists categories bottom-up: strongest on top
         labels = [w for w, _ in rows]
         self.drivers_fig.y_range.factors = labels or ["-"]
@@ -239,11 +270,12 @@ class EnsembleView(pn.viewable.Viewer):
         rep = {"ensemble": d}
         neck = d["load_cases"]["subject_specific"]["neck"]
         self.intro.object = (
-            "<p>" + html.escape(ensemble_intro(rep)) + "</p>"
+            "<p>" + html.escape(_fall_words(ensemble_intro(rep), standard)) + "</p>"
             f'<p><b>Femoral neck, fall model loads: <span class="hipapp-ensemble-neck-share">'
             f"{100 * neck['p_fri_gt_1']:.1f} % ± {100 * neck['p_fri_gt_1_se']:.1f} %</span> of the simulated falls "
             "stress the bone past its yield stress (FRI above 1)</b> -- not a probability of fracture (see below).</p>")
         table = ensemble_rows(rep)
+        table[0] = [_fall_words(h, standard) for h in table[0]]
         self.share.object = table_html([[html.escape(c) for c in r] for r in table[1:]], header=table[0])
         prior = prior_rows(rep)
         self.prior.object = table_html([[html.escape(c) for c in r] for r in prior[1:]], header=prior[0])

@@ -1,5 +1,10 @@
 """Step 6, Report: PDF/JSON/HTML download in the browser, or written to a folder.
 
+The default folder is the case's own (``<date>-<short case hash>``); a folder
+holding another case's report is refused with the core's message naming both
+cases unless "replace" is ticked for that write.  The "Written" box belongs
+to the case it was written for: it is gone as soon as the case changes.
+
 With a case store (``db``), writing the report to a folder also adds the
 assessment to the patient's record, and the report then has the trend over
 the patient's visits when more than one is stored
@@ -10,8 +15,6 @@ from __future__ import annotations
 
 import html
 import io
-import os
-from pathlib import Path
 
 import panel as pn
 import param
@@ -40,8 +43,6 @@ class ReportView(pn.viewable.Viewer):
                                        styles={"font-size": "0.9em"})
         self.param.watch(self._on_db, ["db"])
         self.history.param.watch(lambda e: self._refresh_store_note(), ["db"])
-        if not s.output_folder:
-            s.output_folder = str(Path(os.environ.get("HIPAPP_OUTPUT", Path.home() / "hipfrac-reports")))
         self.identifiers = pn.widgets.Checkbox.from_param(
             s.param.include_identifiers, name="Include patient identifiers from DICOM (off: de-identified)")
         self.include_ensemble = pn.widgets.Checkbox.from_param(
@@ -49,7 +50,12 @@ class ReportView(pn.viewable.Viewer):
             css_classes=["hipapp-include-ensemble"])
         self.ensemble_note = pn.pane.HTML("", css_classes=["hipapp-report-ensemble"], sizing_mode="stretch_width",
                                           styles={"font-size": "0.9em"})
-        self.folder = pn.widgets.TextInput.from_param(s.param.output_folder, name="Output folder", width=480)
+        self.folder = pn.widgets.TextInput(name="Output folder (default: this case's own folder)", width=480,
+                                           css_classes=["hipapp-output-folder"])
+        self.folder.param.watch(self._typed_folder, "value")
+        self.replace = pn.widgets.Checkbox.from_param(
+            s.param.replace_report, name="Replace the report of another case in that folder (this write only)",
+            css_classes=["hipapp-replace-report"])
         self.write = pn.widgets.Button(name="Write report to folder", button_type="primary", css_classes=["hipapp-write"])
         self.write.on_click(self._write)
         self.downloads = [
@@ -63,7 +69,8 @@ class ReportView(pn.viewable.Viewer):
         self.summary = pn.pane.HTML(css_classes=["hipapp-report-summary"], sizing_mode="stretch_width")
         self._cache_key = None
         self._cache = None
-        s.param.watch(lambda e: self._refresh(), ["revision"])
+        self._said: tuple[str | None, str, str] | None = None  # (case hash, text, kind) of the last message
+        s.param.watch(lambda e: self._refresh(), ["revision", "written", "output_folder"])
         self._doc = session_doc()
         s.add_ensemble_listener(self._on_ensemble)
         self._refresh()
@@ -87,7 +94,7 @@ class ReportView(pn.viewable.Viewer):
         st = s.ensemble_status
         if not s.include_ensemble:
             text = "The report will not have the fall ensemble."
-        elif st.phase == "done" and st.current:
+        elif st.phase == "done":
             text = (f"The report will have the fall ensemble of {st.n_shown} simulated falls shown on the Stress "
                     "step (its share of falls past yield is not a probability of fracture).")
         else:
@@ -113,6 +120,35 @@ class ReportView(pn.viewable.Viewer):
         self._refresh_store_note()
         self.case.object = (f'<p><b>Case:</b> <span class="hipapp-case-hash">{html.escape(case)}</span> '
                             "(the report's case hash names exactly these inputs)</p>")
+        folder = self.state.report_folder()
+        self._syncing = True
+        try:
+            self.folder.value = "" if folder is None else str(folder)
+        finally:
+            self._syncing = False
+        self._refresh_result()
+
+    def _typed_folder(self, event):
+        if getattr(self, "_syncing", False):
+            return
+        typed = (event.new or "").strip()
+        default = self.state.default_folder()
+        self.state.output_folder = "" if default is not None and typed == str(default) else typed
+
+    def _refresh_result(self):
+        """The box under the buttons: only what was written (or refused) for the current case."""
+        s = self.state
+        h = s.current_hash()
+        w = s.written
+        if self._said is not None and self._said[0] == h:
+            _, text, kind = self._said
+        elif w is not None and w.case_hash == h:
+            text, kind = self._written_words(w), "success"
+        else:
+            self._said = None
+            self.result.object, self.result.visible = "", False
+            return
+        self.result.object, self.result.alert_type, self.result.visible = text, kind, True
 
     def _summary(self) -> str:
         """What the report will say: the FRIs of the fall model's loads and the loads, before export."""
@@ -137,12 +173,10 @@ class ReportView(pn.viewable.Viewer):
                 + "<b>Loads</b>" + table_html(loads))
 
     def _bytes(self):
-        key = (self.state.revision, self.state.include_identifiers, self.history.db, self.history.patient_key)
+        key = (self.state.current_hash(), self.state.include_identifiers, self.state.include_ensemble,
+               self.history.db, self.history.patient_key)
         if key != self._cache_key:
-            if self.history.enabled:
-                self._cache, _ = self.history.report_bytes(self.state)
-            else:
-                self._cache = self.state.report_bytes()
+            self._cache, _ = self.history.report_bytes(self.state)
             self._cache_key = key
         return self._cache
 
@@ -161,36 +195,38 @@ class ReportView(pn.viewable.Viewer):
         return cb
 
     def _say(self, text, kind):
-        self.result.object = text
-        self.result.alert_type = kind
-        self.result.visible = True
+        """A message for the current case (gone when the case changes)."""
+        self._said = (self.state.current_hash(), text, kind)
+        self._refresh_result()
 
     def _write(self, event=None):
-        trend = None
+        self._said = None
         try:
-            if self.history.enabled:
-                paths, trend = self.history.export(self.state)
-            else:
-                paths = self.state.export_report()
+            self.history.export(self.state)
         except (HipfracError, OSError) as exc:  # the folder or an input refused, in one line
-            self._say(f"could not write the report: {refusal_text(exc)}", "danger")
+            self._say(html.escape(f"could not write the report: {refusal_text(exc)}"), "danger")
             return
         except Exception as exc:  # a bug in hipfrac: logged, and said to be one
-            self._say(internal_error(exc, during="writing the report"), "danger")
+            self._say(html.escape(internal_error(exc, during="writing the report")), "danger")
             return
-        listing = "<br>".join(html.escape(str(p)) for p in paths.values())
+        self._refresh_result()  # the state's written report (of this case)
+
+    def _written_words(self, w) -> str:
+        listing = "<br>".join(html.escape(str(p)) for p in w.files.values())
         stored = ""
-        if self.history.enabled and trend is None:
+        visit = w.visit
+        if self.history.enabled and visit is None:
             stored = ("<br>Not added to the patient's record: "
                       + ("the assessment is incomplete." if self.history.can_record(self.state) else
                          "the hip scan has no DICOM Patient ID; type the patient's key on the Patient step to "
                          "keep a history."))
-        elif trend is not None:
-            n = len(trend.visits)
+        elif visit is not None:
+            n = int(visit.get("visits") or 1)
             stored = ("<br>Added to the patient's record in the case store: "
-                      + (f"{n} visits stored, the report shows the trend over them." if trend.shown
+                      + (f"{n} visits stored, the report shows the trend over them." if n > 1
                          else "the first visit stored, so the report has no trend yet."))
-        self._say(f"Written:<br>{listing}{stored}", "success")
+        return (f'Written (case <span class="hipapp-written-case">{html.escape(w.case_hash[:12])}</span>):<br>'
+                f"{listing}{stored}")
 
     def __panel__(self):
         return pn.Column(
@@ -198,6 +234,6 @@ class ReportView(pn.viewable.Viewer):
                              "Reports are de-identified unless you tick the box."),
             self.status, self.summary, self.case, self.identifiers, self.include_ensemble,
             self.ensemble_note, self.store_note, pn.Row(*self.downloads), pn.Row(self.folder, self.write),
-            self.result,
+            self.replace, self.result,
             sizing_mode="stretch_width",
         )

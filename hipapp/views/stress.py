@@ -11,7 +11,7 @@ import param
 
 from hipfrac_core.femur.heatmap import color_limits, load_symbols  # one rule for the GUI map and the PDF
 
-from ..state import AppState, plain_words
+from ..state import AppState, HipfracError, plain_words, refusal_text
 from ._common import fmt, later, message_pane, table_html
 from .ensemble import EnsembleView
 
@@ -206,6 +206,7 @@ class StressView(pn.viewable.Viewer):
         self.table = pn.pane.HTML(css_classes=["hipapp-fri-table"], sizing_mode="stretch_width")
         self.caption = pn.pane.HTML("", css_classes=["hipapp-heatmap-caption"], width=560,
                                     styles={"font-size": "0.85em"})
+        self.conditions = pn.pane.HTML("", css_classes=["hipapp-fall-conditions"], sizing_mode="stretch_width")
         self.ensemble = EnsembleView(state=s)
         s.param.watch(lambda e: self._refresh(), ["revision"])
         self._refresh()
@@ -217,8 +218,9 @@ class StressView(pn.viewable.Viewer):
         fe = s.fe_result
         later(self, "_map_scheduled", self._update_map)  # the map after the numbers (next tick when served)
         if fe is None:
-            self.table.object = self.caption.object = ""
+            self.table.object = self.caption.object = self.conditions.object = ""
             return
+        self.conditions.object = conditions_html(s)
         _, p99, vmax = color_limits(element_von_mises_pa(fe) * 1e-6)
         self.caption.object = html.escape(
             "Black arrows: the loads (magnitudes in N) on the surfaces they act on; dotted grey: fixed surfaces. "
@@ -254,8 +256,21 @@ class StressView(pn.viewable.Viewer):
 
     def __panel__(self):
         controls = pn.Row(pn.Column("Load case", self.case), pn.Column("Element order", self.element))
-        return pn.Column(controls, self.status, pn.Row(pn.Column(self.plot, self.caption), self.table),
+        return pn.Column(controls, self.status,
+                         pn.Row(pn.Column(self.plot, self.caption), pn.Column(self.table, self.conditions)),
                          self.ensemble, sizing_mode="stretch_width")
+
+
+def conditions_html(state) -> str:
+    """The fall conditions the results were computed with, and whether they are the thesis's standard fall."""
+    try:
+        standard, rows = state.fall_conditions()
+    except HipfracError as exc:  # options the core refuses: the Fall step says which
+        return f"<p>{html.escape(refusal_text(exc))}</p>"
+    head = ("The thesis's standard sideways fall (Section 4.2 initial conditions, default model options)"
+            if standard else "Set on the Fall step (changed from the thesis's defaults)")
+    return (f'<b>Fall conditions</b><p class="hipapp-fall-standard">{html.escape(head)}.</p>'
+            + table_html([[html.escape(k), html.escape(v)] for k, v in rows]))
 
 
 def _name_hook(name):
