@@ -94,7 +94,7 @@ def test_recording_csv_accepted_and_used(state, tmp_path):
     assert state.body_level.peak_impact_force_n == pytest.approx(ref.peak_impact_force_n, rel=1e-6)
 
 
-def test_recording_in_fall_cache_key(state):
+def test_recording_in_the_body_stage_key(state):
     state.torques = "recorded"
     t, q = _synthetic_angles()
     state.load_fall_recording(_angle_csv(t, q), "a.csv")
@@ -106,9 +106,9 @@ def test_recording_in_fall_cache_key(state):
     state.recompute()
     assert state.body_level.impact_velocity_m_s != pytest.approx(v_a, rel=1e-6)
     state.load_fall_recording(_angle_csv(t, q), "a.csv")
-    hits = state._caches["fall"].hits
+    state.graph.computed()
     state.recompute()
-    assert state._caches["fall"].hits == hits + 1  # back to the first recording: served from the cache
+    assert "body" not in state.graph.computed()  # back to the first recording: served from the graph
     assert state.body_level.impact_velocity_m_s == pytest.approx(v_a, rel=1e-12)
 
 
@@ -147,11 +147,11 @@ def test_recording_survives_head_circle_correction(state):
     state.auto_compute = True
     state.recompute()
     v0 = state.body_level.impact_velocity_m_s
-    fall_misses = state._caches["fall"].misses
+    state.graph.computed()
     state.set_head_circle(100.0, 80.0, 30.0)  # re-runs segmentation (and FE), not the fall
     assert state.fall_recording is rec
     assert state.head_circle == (100.0, 80.0, 30.0)
-    assert state._caches["fall"].misses == fall_misses
+    assert "body" not in state.graph.computed()
     assert state.body_level.fall.torque_model == "recorded"
     assert state.body_level.impact_velocity_m_s == v0
     state.reset_corrections()

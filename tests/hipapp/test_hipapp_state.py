@@ -28,12 +28,6 @@ def state(phantom):
     return s
 
 
-@pytest.fixture
-def fresh_caches(monkeypatch):
-    """Private step caches, so a monkeypatched core function is really called."""
-    monkeypatch.setattr(st, "_SHARED_CACHES", {k: st._StepCache() for k in st._SHARED_CACHES})
-
-
 def _edited_demo():
     """The demo patient, with every kind of input changed away from its default by the user."""
     s = AppState()
@@ -77,6 +71,8 @@ def test_invalid_inputs_rejected_with_messages():
         s.height_m = 3.5
     with pytest.raises(ValueError, match="mass_kg"):
         s.mass_kg = -4
+    with pytest.raises(ValueError, match="age_years"):
+        s.age_years = 131.0
     with pytest.raises(ValueError, match="fe_case"):
         s.fe_case = "fixed-knee"
     with pytest.raises(InputError, match="load a hip image before correcting the head circle"):
@@ -86,6 +82,16 @@ def test_invalid_inputs_rejected_with_messages():
     with pytest.raises(InputError, match="unknown correction kind 'nose'"):
         s.reset_corrections("nose")
     assert s.height_m == 1.60 and s.mass_kg == 62.0  # rejected values never stick
+
+
+def test_bounds_are_the_cores_one_range_table():
+    from hipfrac_core.limits import RANGES
+
+    s = AppState()
+    for name in ("height_m", "mass_kg", "age_years", "neck_abmd_g_cm2", "spacing_mm"):
+        assert s.param[name].bounds == RANGES[name].bounds, name
+    assert s.param.age_years.bounds == (0.0, 130.0)
+    s.age_years = 130.0  # accepted here as by the core and the CLI
 
 
 def test_stt_bounds_are_the_cores_one_range():
@@ -231,11 +237,14 @@ def test_remove_image(phantom):
     assert "load a patient first" in s.message("stress")
 
 
-def test_bug_in_a_core_function_is_an_internal_error(fresh_caches, phantom, monkeypatch, caplog):
+def test_bug_in_a_core_function_is_an_internal_error(phantom, monkeypatch, caplog):
+    import hipfrac_core.pipeline as pipeline
+
     def broken(*args, **kwargs):
         return 1 / 0
 
-    monkeypatch.setattr(st, "segment_stage", broken)
+    # the stage graph calls the pipeline's stage (a fresh graph per session: the patched one is really called)
+    monkeypatch.setattr(pipeline, "segment_stage", broken)
     state = AppState(auto_compute=False)
     state.hip_image = phantom.image
     with caplog.at_level(logging.ERROR, logger="hipapp"):
@@ -245,16 +254,18 @@ def test_bug_in_a_core_function_is_an_internal_error(fresh_caches, phantom, monk
     assert out["stress"].internal and out["stress"].message.startswith(INTERNAL_ERROR)
     assert any(r.exc_info and r.exc_info[0] is ZeroDivisionError for r in caplog.records)  # traceback logged
     # a plain ValueError from inside the core is a bug too, not a refused input
-    monkeypatch.setattr(st, "segment_stage", lambda *a, **k: math.sqrt(-1.0))
+    monkeypatch.setattr(pipeline, "segment_stage", lambda *a, **k: math.sqrt(-1.0))
     out = state.recompute()
     assert out["contour"].internal and "ValueError" not in out["contour"].message and "math domain error" in out["contour"].message
 
 
-def test_core_refusal_shown_in_its_own_words(fresh_caches, phantom, monkeypatch):
+def test_core_refusal_shown_in_its_own_words(phantom, monkeypatch):
+    import hipfrac_core.pipeline as pipeline
+
     def refuse(*args, **kwargs):
         raise ImageError("the hip image is 12 px wide; expected at least 64")
 
-    monkeypatch.setattr(st, "segment_stage", refuse)
+    monkeypatch.setattr(pipeline, "segment_stage", refuse)
     state = AppState(auto_compute=False)
     state.hip_image = phantom.image
     out = state.recompute()
@@ -299,16 +310,15 @@ def test_drag_reruns_only_femur_level_and_changes_fri(state, phantom):
     state.recompute()
     assert state.fe_result is not None, state.message("stress")
     fri0 = dict(state.fe_result.fri)
-    fall_misses = state._caches["fall"].misses
+    state.graph.computed()
     x, y, r = state.current_head_circle()
     state.set_head_circle(x + 3.0, y + 3.0, r)
-    assert state._caches["fall"].misses == fall_misses  # body level not re-run
+    assert state.graph.computed() == ["segmentation", "fe"]  # body level not re-run
     assert state.fe_result.fri != fri0
     # changing an initial angle re-runs the fall but not the segmentation
-    seg_misses = state._caches["contour"].misses
     f0 = state.body_level.peak_impact_force_n
     state.alpha_deg = 20.0
-    assert state._caches["contour"].misses == seg_misses
+    assert state.graph.computed() == ["body", "fe"]
     assert state.body_level.peak_impact_force_n != f0
     assert state.head_circle is not None  # the correction survived
 
@@ -361,10 +371,18 @@ def test_case_hash_names_the_inputs_not_the_identifiers(state):
     assert state.case_hash() not in (h0, h1)
 
 
-def test_report_export_refuses_without_folder(state):
-    state.output_folder = ""
+def test_report_export_refuses_an_empty_folder_and_defaults_to_the_cases_own(state, tmp_path, monkeypatch):
+    from hipfrac_core.report import default_report_folder
+
     with pytest.raises(InputError, match="output folder"):
-        state.export_report()
+        state.export_report("")
+    monkeypatch.setenv("HIPAPP_OUTPUT", str(tmp_path))
+    assert state.report_folder() == default_report_folder(state.case_hash(), root=tmp_path)
+    x, y, r = state.current_head_circle()
+    state.set_head_circle(x + 1.0, y, r)  # another case: another folder
+    assert state.report_folder() == default_report_folder(state.case_hash(), root=tmp_path)
+    state.output_folder = str(tmp_path / "mine")  # the user's choice wins
+    assert state.report_folder() == tmp_path / "mine"
 
 
 def test_report_export_refuses_a_file_as_folder(state, tmp_path):
