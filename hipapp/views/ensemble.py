@@ -180,8 +180,9 @@ class EnsembleView(pn.viewable.Viewer):
             "higher FRI; to the left, with a lower one. It ranks what matters for this patient; it is not a "
             "share of the spread.</p>", css_classes=["hipapp-ensemble-drivers-caption"],
             sizing_mode="stretch_width", styles={"font-size": "0.9em"})
+        # Bokeh holds a legend_label as a Value (not a dict): its text is ``.value``
         self._single_legend = next(i for i in self.dist_fig.legend[0].items
-                                   if i.label.get("value", "").startswith("standard single fall"))
+                                   if str(getattr(i.label, "value", "")).startswith("standard single fall"))
         self._shown = None
         self.state.add_ensemble_listener(self._on_status)
         self.state.param.watch(lambda e: self._refresh(), ["revision"])

@@ -95,6 +95,7 @@ def test_patient_step_lists_the_case(phantom):
 
 
 def test_patient_step_refusal_and_bug_are_told_apart(monkeypatch, caplog):
+    import hipapp.patient_inputs as patient_inputs
     import hipapp.state as st
     from hipapp.views.patient import PatientView
 
@@ -107,7 +108,7 @@ def test_patient_step_refusal_and_bug_are_told_apart(monkeypatch, caplog):
     def broken():
         raise ZeroDivisionError("division by zero")
 
-    monkeypatch.setattr(st, "demo_patient", broken)
+    monkeypatch.setattr(patient_inputs, "demo_patient", broken)
     view._load_demo()
     assert view.error.visible and view.error.object.startswith(st.INTERNAL_ERROR)
     # the bug's words, not its class name (that is in the log)

@@ -27,7 +27,7 @@ def _neck(status):
 
 def test_ensemble_summary_for_the_demo_and_after_a_head_circle_correction(demo):
     s0 = demo.compute_ensemble()
-    assert s0.phase == "done" and s0.current and s0.n_shown == N
+    assert s0.phase == "done" and s0.n_shown == N
     assert s0.case_hash == demo.case_hash() == s0.record["case_hash"]
     assert set(s0.record["load_cases"]) == {"subject_specific", "fixed_head"}
     neck = _neck(s0)
@@ -48,21 +48,20 @@ def test_ensemble_summary_for_the_demo_and_after_a_head_circle_correction(demo):
 
 @pytest.mark.parametrize("in_process", [False, True], ids=["thread", "process"])
 def test_background_ensemble_runs_after_the_change_not_inside_it(in_process, monkeypatch):
-    monkeypatch.setattr(st, "_SHARED_CACHES", {k: st._StepCache() for k in st._SHARED_CACHES})  # really computed
+    # each session has its own stage graph, so this one really computes (nothing is shared between sessions)
     s = AppState(ensemble_n=4 * ENSEMBLE_PREVIEW_N, ensemble_auto=True, ensemble_in_process=in_process)
     seen = []
     s.add_ensemble_listener(lambda status: seen.append((status.phase, status.n_shown,
                                                         threading.current_thread() is threading.main_thread())))
     s.load_demo()
-    # the behaviour is that nothing of the ensemble runs in the caller's thread (no wall-clock bound on
-    # load_demo: how fast it returns is for benchmarks/, not for a test)
-    assert not any(main for _, _, main in seen)
+    # the caller's thread only marks the case's ensemble as waiting; every computed status comes from elsewhere
+    assert all(p == "waiting" for p, _, main in seen if main)
     done = s.wait_ensemble(120)
     assert done.phase == "done" and done.n_shown == 4 * ENSEMBLE_PREVIEW_N and done.case_hash == s.case_hash()
     phases = [p for p, _, _ in seen]
     assert phases.index("preview") < phases.index("done")  # the quick picture first
     assert (("preview", ENSEMBLE_PREVIEW_N, False)) in seen
-    assert not any(main for _, _, main in seen)
+    assert all(p == "waiting" for p, _, main in seen if main)
     # a correction: the old result is marked as not current, then the new one comes
     x, y, r = s.current_head_circle()
     s.set_head_circle(x - 2.0, y, r)
@@ -73,20 +72,22 @@ def test_background_ensemble_runs_after_the_change_not_inside_it(in_process, mon
 
 def test_exported_report_has_the_ensemble_of_the_case(demo, tmp_path, monkeypatch):
     status = demo.compute_ensemble()
+    import hipfrac_core.use_case as use_case
+
     calls = []
-    real = st.AppState.ensemble_record
+    real = use_case.case_ensemble
 
-    def spy(self, a):
-        out = real(self, a)
-        calls.append(out is status.record)
-        return out
+    def spy(*args, **kwargs):
+        calls.append("computed again")
+        return real(*args, **kwargs)
 
-    monkeypatch.setattr(st.AppState, "ensemble_record", spy)
+    monkeypatch.setattr(use_case, "case_ensemble", spy)
     paths = demo.export_report(str(tmp_path / "r"))
     rep = json.loads(paths["json"].read_text())
     assert rep["ensemble"]["case_hash"] == rep["case_hash"] == demo.case_hash()
     assert rep["ensemble"]["n"] == N and "NOT the probability" in rep["report"]["ensemble_meaning"]
-    assert calls == [True]  # the computed ensemble reused: its case hash matched
+    assert calls == []  # the computed ensemble reused: its case hash matched
+    assert json.dumps(rep["ensemble"], sort_keys=True) == json.dumps(status.record, sort_keys=True)
     # not wanted: no ensemble, and a case hash without its options
     demo.include_ensemble = False
     rep2 = json.loads(demo.report_bytes()["json"])

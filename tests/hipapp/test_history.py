@@ -38,13 +38,14 @@ def _patient(phantom, date: str, mass: float = 62.0) -> AppState:
     return s
 
 
-def test_without_a_store_nothing_is_looked_up_or_written(phantom):
+def test_without_a_store_nothing_is_looked_up_or_written(phantom, tmp_path):
     h = PatientHistory()
     s = _patient(phantom, "20250110")
     listing = h.visits_for(s)
     assert not listing.known and listing.visits == () and "No case store" in listing.note
-    with pytest.raises(InputError, match="no case store"):
-        h.record(s, object())
+    assert not h.can_record(s) and h.filing(s) == {}  # run_case gets no store: nothing is filed
+    paths, visit = h.export(s, str(tmp_path / "r"))
+    assert visit is None and paths["json"].is_file() and h.recorded == 0
 
 
 def test_a_scan_without_a_patient_id_has_no_history(phantom, tmp_path):
@@ -56,8 +57,8 @@ def test_a_scan_without_a_patient_id_has_no_history(phantom, tmp_path):
     assert "None" not in listing.note and "patient_id" not in listing.note
     assert not h.can_record(s)
     s.param.update(sex="female", height_m=1.6, mass_kg=62.0)
-    paths, trend = h.export(s, str(tmp_path / "r"))  # the report is written, nothing is filed
-    assert trend is None and "trend" not in json.loads(paths["json"].read_text())
+    paths, visit = h.export(s, str(tmp_path / "r"))  # the report is written, nothing is filed
+    assert visit is None and "trend" not in json.loads(paths["json"].read_text())
     h.patient_key = "P-17"  # a key the user typed
     listing = h.visits_for(s)
     assert listing.known and listing.visits == () and "No earlier visits" in listing.note
@@ -69,14 +70,15 @@ def test_two_exports_make_a_history_and_the_second_report_has_the_trend(phantom,
     h = PatientHistory(db=db)
     first = _patient(phantom, "20250110")
     assert h.visits_for(first).visits == ()
-    paths, trend = h.export(first, str(tmp_path / "r1"))
-    assert len(trend.visits) == 1 and not trend.shown
+    paths, visit = h.export(first, str(tmp_path / "r1"))
+    assert visit["new"] and visit["visits"] == 1 and h.recorded == 1
     assert "trend" not in json.loads(paths["json"].read_text())
 
     second = _patient(phantom, "20261211", mass=70.0)  # a new case of the same patient, a later scan
     listing = h.visits_for(second)
     assert [v["visit_date"] for v in listing.visits] == ["2025-01-10"] and not listing.visits[0]["this_case"]
-    paths, trend = h.export(second, str(tmp_path / "r2"))
+    paths, visit = h.export(second, str(tmp_path / "r2"))
+    assert visit["new"] and visit["visits"] == 2
     rep = json.loads(paths["json"].read_text())
     assert [v["visit_date"] for v in rep["trend"]["visits"]] == ["2025-01-10", "2026-12-11"]
     assert rep["trend"]["visits"][1]["current"]
@@ -112,7 +114,7 @@ def _two_earlier_visits(phantom, tmp_path) -> str:
     h = PatientHistory(db=db)
     for date, mass in (("20240305", 60.0), ("20250110", 62.0)):
         s = _patient(phantom, date, mass)
-        h.record(s, s.assessment())
+        h.export(s, str(tmp_path / f"visit-{date}"))
     return db
 
 
@@ -138,7 +140,7 @@ def test_the_report_step_exports_into_the_record_and_the_patient_step_relists(ph
 
     db = str(tmp_path / "s.sqlite")
     earlier = _patient(phantom, "20240305", 60.0)
-    PatientHistory(db=db).record(earlier, earlier.assessment())
+    PatientHistory(db=db).export(earlier, str(tmp_path / "earlier"))
     s = _patient(phantom, "20261211")
     s.output_folder = str(tmp_path / "out")
     patient, report = PatientView(state=s, db=db), ReportView(state=s, db=db)
@@ -183,7 +185,7 @@ def test_the_app_hands_its_store_to_the_patient_and_report_steps(phantom, tmp_pa
 
 
 def test_an_export_that_cannot_be_written_files_no_visit(phantom, tmp_path, monkeypatch):
-    import hipapp.state as app_state
+    import hipfrac_core.report as report_pkg
     from hipfrac_core.errors import OutputError
 
     db = str(tmp_path / "s.sqlite")
@@ -193,12 +195,12 @@ def test_an_export_that_cannot_be_written_files_no_visit(phantom, tmp_path, monk
     def full_disk(*args, **kwargs):
         raise OutputError("cannot write report.pdf: no space left on device")
 
-    monkeypatch.setattr(app_state, "write_report", full_disk)
+    monkeypatch.setattr(report_pkg, "write_report", full_disk)  # run_case publishes through it
     with pytest.raises(OutputError, match="no space left"):
         h.export(s, str(tmp_path / "r1"))
     with pytest.raises(OutputError):
         h.report_bytes(s)
     assert h.visits_for(s).visits == () and h.recorded == 0
     monkeypatch.undo()
-    _, trend = h.export(s, str(tmp_path / "r2"))
-    assert len(trend.visits) == 1 and h.recorded == 1
+    _, visit = h.export(s, str(tmp_path / "r2"))
+    assert visit["new"] and visit["visits"] == 1 and h.recorded == 1

@@ -111,7 +111,7 @@ def test_offline_in_every_interaction(page, artifacts):
 OUT_OF_RANGE = [
     ("1 Patient", "height_m", "3.1", "m", ".hipapp-patient-info"),
     ("1 Patient", "mass_kg", "500", "kg", ".hipapp-patient-info"),
-    ("1 Patient", "age_years", "130", "years", ".hipapp-patient-info"),
+    ("1 Patient", "age_years", "131", "years", ".hipapp-patient-info"),  # the core allows 0-130
     ("1 Patient", "stt_mm", "200", "mm", ".hipapp-patient-info"),
     ("1 Patient", "neck_abmd_g_cm2", "4", "g/cm²", ".hipapp-patient-info"),
     ("1 Patient", "spacing_mm", "9", "mm", ".hipapp-patient-info"),
