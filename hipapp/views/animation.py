@@ -31,8 +31,8 @@ class AnimationView(pn.viewable.Viewer):
         self.info = pn.pane.HTML(css_classes=["hipapp-animation-info"])
         self.frame = pn.pane.HTML(sizing_mode="stretch_width", min_height=self.height_px, css_classes=["hipapp-meshcat"])
         self._shown_fall = None
-        self.state.param.watch(lambda e: self._refresh(), ["revision"])
-        self.param.watch(lambda e: self._refresh(), ["active"])
+        self.state.param.watch(lambda *e: self._refresh(), ["revision"])
+        self.param.watch(lambda *e: self._refresh(), ["active"])
         self._refresh()
 
     def _refresh(self):

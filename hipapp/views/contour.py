@@ -147,7 +147,7 @@ class ContourView(pn.viewable.Viewer):
         self.reset_landmarks.on_click(lambda e: self.state.reset_corrections("landmarks"))
         self.plot = pn.pane.HoloViews(self._compose(), linked_axes=False, css_classes=["hipapp-contour-plot"])
         self.wb_plot = pn.pane.HoloViews(self._compose_wb(), linked_axes=False)
-        s.param.watch(lambda e: self._refresh(), ["revision"])
+        s.param.watch(lambda *e: self._refresh(), ["revision"])
         # A new image means a new plot; it is built when the step is shown: a plot
         # replaced inside a hidden tab leaves the browser a reference it does not know.
         self.param.watch(lambda e: self._refresh() if e.new else None, ["active"])

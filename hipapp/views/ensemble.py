@@ -185,7 +185,7 @@ class EnsembleView(pn.viewable.Viewer):
                                    if str(getattr(i.label, "value", "")).startswith("standard single fall"))
         self._shown = None
         self.state.add_ensemble_listener(self._on_status)
-        self.state.param.watch(lambda e: self._refresh(), ["revision"])
+        self.state.param.watch(lambda *e: self._refresh(), ["revision"])
         self._refresh()
 
     # -- from the ensemble's thread ---------------------------------------------------------

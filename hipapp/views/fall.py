@@ -84,7 +84,7 @@ class FallView(pn.viewable.Viewer):
         self.recording_error = pn.pane.Alert("", alert_type="danger", visible=False, width=220,
                                              css_classes=["hipapp-recording-error"])
         self.recording_info = pn.pane.HTML(width=220, css_classes=["hipapp-recording-info"])
-        s.param.watch(lambda e: self._refresh_inputs(), ["fall_from", "torques", "fall_recording"])
+        s.param.watch(lambda *e: self._refresh_inputs(), ["fall_from", "torques", "fall_recording"])
         self._refresh_inputs()
         self.defaults = w.Button(name="Thesis defaults (Section 4.2)", css_classes=["hipapp-fall-defaults"])
         self.defaults.on_click(lambda e: self.state.reset_fall_defaults())
@@ -95,7 +95,7 @@ class FallView(pn.viewable.Viewer):
         self._shown = None
         self.plot = pn.pane.HoloViews(hv.DynamicMap(self._force_plot, streams=[self._pipe]),
                                       sizing_mode="stretch_width", min_height=320, linked_axes=False)
-        s.param.watch(lambda e: self._refresh(), ["revision"])
+        s.param.watch(lambda *e: self._refresh(), ["revision"])
         self._refresh()
 
     def _upload_recording(self):

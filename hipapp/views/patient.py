@@ -39,7 +39,7 @@ class PatientView(pn.viewable.Viewer):
                                                   placeholder="from the scan's Patient ID",
                                                   css_classes=["hipapp-patient-key"])
         self.visits = pn.pane.HTML(sizing_mode="stretch_width", css_classes=["hipapp-visits"])
-        self.history.param.watch(lambda e: self._refresh_visits(), ["patient_key", "recorded", "db"])
+        self.history.param.watch(lambda *e: self._refresh_visits(), ["patient_key", "recorded", "db"])
         self.param.watch(self._on_db, ["db"])
         self.demo_button = w.Button(name="Load demo patient", button_type="primary", css_classes=["hipapp-demo"])
         self.demo_button.on_click(self._load_demo)
@@ -79,7 +79,7 @@ class PatientView(pn.viewable.Viewer):
         self.error = pn.pane.Alert("", alert_type="danger", visible=False, css_classes=["hipapp-error"])
         self.info = pn.pane.HTML(sizing_mode="stretch_width", css_classes=["hipapp-patient-info"])
         self.loading = pn.indicators.LoadingSpinner(value=False, size=24, visible=False)
-        s.param.watch(lambda e: self._refresh(), ["revision", "problems"])
+        s.param.watch(lambda *e: self._refresh(), ["revision", "problems"])
         self._refresh()
 
     def _on_db(self, event):

@@ -160,7 +160,7 @@ class QAView(pn.viewable.Viewer):
         self.keys.param.watch(self._on_key, "command")
         self.contour = ContourView(state=s.state)
         self.contour._centre_pipe.add_subscriber(self._after_handles_sent, precedence=1)
-        s.param.watch(lambda e: self._refresh(), ["revision"])
+        s.param.watch(lambda *e: self._refresh(), ["revision"])
         self._refresh()
 
     # -- actions ------------------------------------------------------------------------

@@ -42,7 +42,7 @@ class ReportView(pn.viewable.Viewer):
         self.store_note = pn.pane.HTML("", css_classes=["hipapp-report-store"], sizing_mode="stretch_width",
                                        styles={"font-size": "0.9em"})
         self.param.watch(self._on_db, ["db"])
-        self.history.param.watch(lambda e: self._refresh_store_note(), ["db"])
+        self.history.param.watch(lambda *e: self._refresh_store_note(), ["db"])
         self.identifiers = pn.widgets.Checkbox.from_param(
             s.param.include_identifiers, name="Include patient identifiers from DICOM (off: de-identified)")
         self.include_ensemble = pn.widgets.Checkbox.from_param(
@@ -70,7 +70,7 @@ class ReportView(pn.viewable.Viewer):
         self._cache_key = None
         self._cache = None
         self._said: tuple[str | None, str, str] | None = None  # (case hash, text, kind) of the last message
-        s.param.watch(lambda e: self._refresh(), ["revision", "written", "output_folder"])
+        s.param.watch(lambda *e: self._refresh(), ["revision", "written", "output_folder"])
         self._doc = session_doc()
         s.add_ensemble_listener(self._on_ensemble)
         self._refresh()

@@ -208,7 +208,7 @@ class StressView(pn.viewable.Viewer):
                                     styles={"font-size": "0.85em"})
         self.conditions = pn.pane.HTML("", css_classes=["hipapp-fall-conditions"], sizing_mode="stretch_width")
         self.ensemble = EnsembleView(state=s)
-        s.param.watch(lambda e: self._refresh(), ["revision"])
+        s.param.watch(lambda *e: self._refresh(), ["revision"])
         self._refresh()
 
     def _refresh(self):

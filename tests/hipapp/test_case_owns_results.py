@@ -1,0 +1,130 @@
+"""The case owns its results (issue 19), in hipapp's model and views, without a browser.
+
+Patient A (the demo: hip + whole body, the fall ensemble on) is assessed and
+its report written; then patient B is loaded.  From the moment B's scan is
+in, no view shows anything of A: not A's case hash, not A's ensemble, not
+A's "Written" box; B's report is refused in A's folder until the user
+chooses to replace it.  The GUI's case hash is the CLI's for the same
+inputs, with the ensemble on as well.
+"""
+from __future__ import annotations
+
+import json
+
+import panel as pn
+import pytest
+
+from hipapp.app import App
+from hipapp.state import AppState
+from hipfrac_core.cli import main as hipfrac
+from hipfrac_core.demo import demo_dir
+from hipfrac_core.phantoms import io
+
+N = 64  # the ensemble's size: its ownership, not its statistics, is under test
+
+
+def _visible_texts(app: App) -> list[str]:
+    """The text of every visible HTML, Markdown and Alert pane of every step."""
+    out = []
+    for view in app.views.values():
+        for pane in view.__panel__().select(lambda o: isinstance(o, (pn.pane.HTML, pn.pane.Markdown))):
+            if pane.visible and pane.object:
+                out.append(str(pane.object))
+    return out
+
+
+def _assert_nothing_of(app: App, a_hash: str, a_panes: dict[str, str]) -> None:
+    s = app.state
+    texts = _visible_texts(app)
+    assert not any(a_hash[:12] in t for t in texts), "A's case hash is still on screen"
+    ens = app.views["stress"].ensemble  # the ensemble view of the Stress step
+    for name, text in a_panes.items():
+        assert getattr(ens, name).object != text, f"A's ensemble {name} is still shown"
+    assert s.ensemble_status.case_hash != a_hash
+    assert s.written is None and not app.views["report"].result.visible
+    for step, o in s.outcomes.items():  # every result the views read is the current case's, or none
+        if s.outcome(step) is not None:
+            assert o.case_hash == s.current_hash()
+
+
+def test_patient_b_never_shows_patient_a(phantom, tmp_path):
+    s = AppState(ensemble_n=N, ensemble_auto=True)
+    app = App(state=s, demo=False)
+    s.load_demo()
+    done = s.wait_ensemble(180)
+    a_hash = s.case_hash()
+    assert done.phase == "done" and done.case_hash == a_hash  # include_ensemble: the ensemble is the case's
+    ens = app.views["stress"].ensemble
+    ens._refresh()
+    a_panes = {"intro": ens.intro.object, "share": ens.share.object}
+    assert "Femoral neck" in a_panes["intro"] and a_panes["share"]
+    shared = tmp_path / "shared"
+    report = app.views["report"]
+    report.folder.value = str(shared)
+    report._write()
+    assert report.result.visible and report.result.alert_type == "success" and a_hash[:12] in report.result.object
+    assert json.loads((shared / "report.json").read_text())["case_hash"] == a_hash
+
+    # patient B: a hip scan of someone else (no whole body), then their data
+    s.load_upload("hip", io.dicom_bytes(phantom.image, patient_id="B-2"), "b.dcm")
+    _assert_nothing_of(app, a_hash, a_panes)
+    s.param.update(sex="male", height_m=1.75, mass_kg=80.0)
+    _assert_nothing_of(app, a_hash, a_panes)
+    b_hash = s.case_hash()
+    done_b = s.wait_ensemble(180)
+    assert done_b.phase == "done" and done_b.case_hash == b_hash != a_hash
+    ens._refresh()
+    _assert_nothing_of(app, a_hash, a_panes)
+    assert "Femoral neck" in ens.intro.object  # B's own ensemble is shown
+
+    # B's report into A's folder: refused, A's report untouched; then replaced when chosen
+    report.folder.value = str(shared)
+    report._write()
+    assert report.result.visible and report.result.alert_type == "danger"
+    assert "holds the report of another case" in report.result.object and a_hash[:12] in report.result.object
+    assert json.loads((shared / "report.json").read_text())["case_hash"] == a_hash
+    s.replace_report = True
+    report._write()
+    assert report.result.alert_type == "success" and b_hash[:12] in report.result.object
+    assert json.loads((shared / "report.json").read_text())["case_hash"] == b_hash
+    assert s.replace_report is False  # chosen for that one write only
+
+
+def test_a_written_box_belongs_to_its_case(phantom, tmp_path):
+    s = AppState(include_ensemble=False)
+    app = App(state=s, demo=False)
+    report = app.views["report"]
+    s.load_upload("hip", io.dicom_bytes(phantom.image, patient_id="A-1"), "a.dcm")
+    s.param.update(sex="female", height_m=1.6, mass_kg=62.0)
+    report.folder.value = str(tmp_path / "a")
+    report._write()
+    assert report.result.visible and report.result.alert_type == "success"
+    h = s.case_hash()
+    s.mass_kg = 63.0  # another case of the same scan
+    assert s.case_hash() != h and s.written is None and not report.result.visible
+    s.mass_kg = 62.0  # back to the inputs of the written case: its folder, not a stale box
+    assert s.case_hash() == h and not report.result.visible
+
+
+def _demo_cli_args(out) -> list[str]:
+    d = demo_dir()
+    p = json.loads((d / "patient.json").read_text())
+    return ["assess", "--hip", str(d / p["hip"]), "--whole-body", str(d / p["whole_body"]), "--sex", p["sex"],
+            "--height", str(p["height_m"]), "--weight", str(p["mass_kg"]), "--age", str(p["age_years"]),
+            "--neck-abmd", str(p["neck_abmd_g_cm2"]), "--out", str(out), "--json"]
+
+
+@pytest.mark.parametrize("ensemble", [False, True], ids=["single fall", "ensemble"])
+def test_the_gui_and_the_cli_name_the_same_inputs_alike(ensemble, tmp_path, capsys):
+    s = AppState(include_ensemble=ensemble, ensemble_n=N, auto_compute=False)
+    s.load_demo()
+    args = _demo_cli_args(tmp_path / "cli") + (["--ensemble", str(N)] if ensemble else [])
+    assert hipfrac(args) == 0
+    cli = json.loads(capsys.readouterr().out)
+    assert s.case_hash() == cli["case_hash"]
+    rep = json.loads(s.report_bytes()["json"])
+    assert rep["case_hash"] == cli["case_hash"]
+    if ensemble:
+        cli_rep = json.loads((tmp_path / "cli" / "report.json").read_text())
+        assert rep["ensemble"]["case_hash"] == cli_rep["ensemble"]["case_hash"] == cli["case_hash"]
+        assert rep["ensemble"]["prior"] == cli_rep["ensemble"]["prior"]  # the same resolved prior, not null
