@@ -8,8 +8,8 @@ import pytest
 import hipapp.app
 import hipapp.state
 import hipapp.viewer3d
-import hipapp.words
 import hipapp.views.ensemble
+import hipapp.words
 
 
 @pytest.mark.parametrize("mod", [hipapp.state, hipapp.words, hipapp.viewer3d, hipapp.app, hipapp.views.ensemble], ids=lambda m: m.__name__)

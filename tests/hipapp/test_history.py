@@ -15,7 +15,6 @@ import pytest
 from hipapp.history import NO_PATIENT_ID, PatientHistory
 from hipapp.state import AppState
 from hipfrac_core.cli import main as hipfrac
-from hipfrac_core.errors import InputError
 from hipfrac_core.phantoms import io
 
 PID = "GUI-PAT-9"
