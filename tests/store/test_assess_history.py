@@ -27,6 +27,23 @@ def test_two_visits_make_a_history_under_a_keyed_hash(tmp_path, capsys):
     assert "DEMO-0001" not in text and "DEMO^PATIENT" not in text
 
 
+def test_the_same_inputs_twice_are_one_visit(tmp_path, capsys):
+    """hipfrac assess --db run twice on the same inputs (another output folder) files one visit (issue 19)."""
+    db = tmp_path / "store.sqlite"
+    runs = []
+    for i in range(2):
+        assert hipfrac([*BASE, "--weight", "62", "--out", str(tmp_path / f"r{i}"), "--db", str(db), "--json"]) == 0
+        runs.append(json.loads(capsys.readouterr().out))
+    assert runs[0]["case_hash"] == runs[1]["case_hash"]
+    assert runs[0]["store"]["new"] is True and runs[1]["store"]["new"] is False
+    assert runs[0]["store"]["assessment_id"] == runs[1]["store"]["assessment_id"]
+    assert hipfrac(["history", "--patient-id", "DEMO-0001", "--db", str(db), "--json"]) == 0
+    hist = json.loads(capsys.readouterr().out)
+    assert [a["case_hash"] for a in hist["assessments"]] == [runs[0]["case_hash"]]
+    con = sqlite3.connect(db)
+    assert con.execute("select count(*) from assessments").fetchone() == (1,)
+
+
 def test_an_explicit_key_and_a_missing_one(tmp_path, capsys):
     db = tmp_path / "store.sqlite"
     assert hipfrac([*BASE, "--weight", "62", "--out", str(tmp_path / "r"), "--db", str(db), "--patient", "P-001",
