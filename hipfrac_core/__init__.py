@@ -36,7 +36,7 @@ from __future__ import annotations
 import importlib
 from typing import TYPE_CHECKING, Any
 
-__version__ = "0.1.0"
+from hipfrac_core._version import __version__
 
 #: Public name -> the module that defines it (imported on first access of the name).
 _LAZY: dict[str, str] = {

@@ -14,7 +14,7 @@ import sys
 import typing
 from typing import Any, Mapping
 
-from hipfrac_core import __version__
+from hipfrac_core._version import __version__
 from hipfrac_core.body.level import BodyLevelOptions
 from hipfrac_core.io_utils import to_jsonable
 

@@ -31,7 +31,7 @@ from typing import TYPE_CHECKING, Any, Mapping
 
 import numpy as np
 
-from hipfrac_core import __version__
+from hipfrac_core._version import __version__
 from hipfrac_core.errors import ImageError, InputError
 from hipfrac_core.imaging.image import DXAImage
 from hipfrac_core.io_utils import to_jsonable

@@ -18,7 +18,7 @@ import shutil
 import tempfile
 from pathlib import Path
 
-from hipfrac_core import __version__
+from hipfrac_core._version import __version__
 
 __all__ = ["DEMO_SUBJECT", "DEMO_FILES", "demo_dir", "demo_patient", "make_demo_files", "repo_demo_dir"]
 

@@ -25,7 +25,7 @@ import argparse
 import sys
 import traceback
 
-from hipfrac_core import __version__
+from hipfrac_core._version import __version__
 from hipfrac_core.cli import assess, body, cohort, demo, fall, fe, history, phantom, qa, segment
 from hipfrac_core.cli.common import emit_json, fail, os_error_message
 from hipfrac_core.errors import HipfracError

@@ -23,7 +23,7 @@ from typing import Callable
 from sqlalchemy import DDL, Connection, insert, inspect, select
 from sqlalchemy import func as sa_func
 
-from hipfrac_core import __version__
+from hipfrac_core._version import __version__
 from hipfrac_core.store.schema import SCHEMA_VERSION, metadata_for
 
 __all__ = ["MIGRATIONS", "SALT_KEY", "create_schema", "current_version", "upgrade", "utc_now"]

@@ -56,7 +56,7 @@ from typing import Any, Mapping
 
 from sqlalchemy import delete, insert, select, update
 
-from hipfrac_core import __version__
+from hipfrac_core._version import __version__
 from hipfrac_core.case import image_fingerprint
 from hipfrac_core.errors import ConflictError, InputError, StoreError
 from hipfrac_core.imaging.image import DXAImage
