@@ -94,18 +94,8 @@ def p1_stress_operator(nodes_m, triangles, E_pa, *, nu: float) -> sp.csr_matrix:
     over E), constant in the element.  Dofs (2 i, 2 i + 1) = (u_x, u_y) of
     vertex i, as :func:`~hipfrac_core.femur.fem.stress_field`.
     """
-    p = np.asarray(nodes_m, float)[np.asarray(triangles)]  # (m, 3, 2)
-    x, y = p[..., 0], p[..., 1]
-    b = np.stack([y[:, 1] - y[:, 2], y[:, 2] - y[:, 0], y[:, 0] - y[:, 1]], 1)
-    c = np.stack([x[:, 2] - x[:, 1], x[:, 0] - x[:, 2], x[:, 1] - x[:, 0]], 1)
-    twoA = x[:, 0] * b[:, 0] + x[:, 1] * b[:, 1] + x[:, 2] * b[:, 2]
-    nel = len(p)
-    B = np.zeros((nel, 3, 6))  # Eq. (5.5)
-    B[:, 0, 0::2] = b
-    B[:, 1, 1::2] = c
-    B[:, 2, 0::2] = c
-    B[:, 2, 1::2] = b
-    B /= twoA[:, None, None]
+    B, _ = fem.p1_strain_displacement(nodes_m, triangles)  # Eqs. (5.4)-(5.5)
+    nel = len(B)
     E = np.broadcast_to(np.asarray(E_pa, float), (nel,))
     DB = (fem.plane_stress_matrix(nu) @ B) * E[:, None, None]  # Eq. (5.7): sigma = E D0 eps
     t = np.asarray(triangles, np.int64)

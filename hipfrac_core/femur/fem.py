@@ -32,6 +32,7 @@ from skfem.helpers import ddot, eye, sym_grad, trace
 from hipfrac_core.errors import InputError
 
 __all__ = [
+    "p1_strain_displacement",
     "ELEMENTS",
     "PlaneStressModel",
     "Solution",
@@ -164,11 +165,22 @@ def stiffness_matrix(model: PlaneStressModel, E_pa, *, nu: float, thickness_m: f
     return asm(_elasticity, model.basis, E=Eq, nu=float(nu), t=float(thickness_m)).tocsr()
 
 
-def p1_stiffness(nodes_m, triangles, E_pa, *, nu: float, thickness_m: float) -> sp.csr_matrix:
-    """Vectorised 3-node-triangle stiffness, K_e = t A B^T D B (Eqs. 5.4-5.7).
+def p1_strain_displacement(nodes_m, triangles) -> tuple[np.ndarray, np.ndarray]:
+    """Strain-displacement matrices of 3-node triangles, eps_e = B_e u_e (Eqs. 5.4-5.5).
 
-    Dof numbering as scikit-fem's ElementVector(ElementTriP1): (2i, 2i+1)
-    are (u_x, u_y) of vertex i.
+    Parameters
+    ----------
+    nodes_m : (n, 2) array of float
+        Node coordinates, m.
+    triangles : (m, 3) array of int
+        Vertex indices per element (counter-clockwise).
+
+    Returns
+    -------
+    B : (m, 3, 6) array of float
+        Rows (eps_x, eps_y, gamma_xy), 1/m; dofs (2i, 2i+1) = (u_x, u_y) of vertex i.
+    two_area : (m,) array of float
+        Twice each element's signed area, m^2.
     """
     p = np.asarray(nodes_m, float)[np.asarray(triangles)]  # (m, 3, 2)
     x, y = p[..., 0], p[..., 1]
@@ -176,13 +188,23 @@ def p1_stiffness(nodes_m, triangles, E_pa, *, nu: float, thickness_m: float) -> 
     b = np.stack([y[:, 1] - y[:, 2], y[:, 2] - y[:, 0], y[:, 0] - y[:, 1]], 1)
     c = np.stack([x[:, 2] - x[:, 1], x[:, 0] - x[:, 2], x[:, 1] - x[:, 0]], 1)
     twoA = x[:, 0] * b[:, 0] + x[:, 1] * b[:, 1] + x[:, 2] * b[:, 2]
-    nel = len(p)
-    B = np.zeros((nel, 3, 6))  # Eq. (5.5)
+    B = np.zeros((len(p), 3, 6))  # Eq. (5.5)
     B[:, 0, 0::2] = b
     B[:, 1, 1::2] = c
     B[:, 2, 0::2] = c
     B[:, 2, 1::2] = b
     B /= twoA[:, None, None]
+    return B, twoA
+
+
+def p1_stiffness(nodes_m, triangles, E_pa, *, nu: float, thickness_m: float) -> sp.csr_matrix:
+    """Vectorised 3-node-triangle stiffness, K_e = t A B^T D B (Eqs. 5.4-5.7).
+
+    Dof numbering as scikit-fem's ElementVector(ElementTriP1): (2i, 2i+1)
+    are (u_x, u_y) of vertex i.
+    """
+    B, twoA = p1_strain_displacement(nodes_m, triangles)
+    nel = len(B)
     D0 = plane_stress_matrix(nu)  # Eq. (5.7) / E
     scale = np.broadcast_to(np.asarray(E_pa, float), (nel,)) * thickness_m * 0.5 * np.abs(twoA)
     Ke = np.matmul(B.transpose(0, 2, 1), D0 @ B) * scale[:, None, None]  # Eq. (5.6)
