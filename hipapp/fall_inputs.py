@@ -5,7 +5,10 @@ defaults are the core's one copy of the thesis's initial conditions
 (``hipfrac_core.body.fall.THESIS_INITIAL_CONDITIONS``).
 :meth:`FallInputs.body_level_options` turns them into the core's options;
 :func:`fall_conditions` lists the conditions a result was computed with, in
-words, and says "standard fall" only when they are the thesis defaults.
+words, and says "standard fall" only when they are the thesis defaults
+(:func:`is_standard_fall`).  Both are the core's
+(:mod:`hipfrac_core.report.fall_conditions`, which the report uses too),
+imported here so that ``hipapp.fall_inputs.fall_conditions`` keeps working.
 """
 from __future__ import annotations
 
@@ -23,6 +26,7 @@ from hipfrac_core.body.kinematics import delta
 from hipfrac_core.body.level import BodyLevelOptions
 from hipfrac_core.body.torques import fit_polynomial_trajectory, read_recording
 from hipfrac_core.errors import HipfracError, InputError
+from hipfrac_core.report.fall_conditions import fall_conditions, is_standard_fall
 
 from .words import MAX_RECORDING_BYTES
 
@@ -31,9 +35,6 @@ __all__ = ["FallInputs", "FallRecording", "FALL_INPUTS", "fall_conditions", "is_
 #: The fall inputs of a case (a new case resets them).
 FALL_INPUTS = (*THESIS_INITIAL_CONDITIONS, "kappa_deg", "torques", "fall_from", "drop_height_m", "fall_recording",
                "kc_source", "stiffness_kn_per_m", "damping_kn_s_per_m")
-
-_TORQUE_WORDS = {"passive": "passive joints", "stiffness": "joint stiffness", "recorded": "from a recording"}
-_KC_WORDS = {"stt": "soft-tissue thickness", "bw": "body weight", "bh": "body height", "bmi": "body mass index"}
 
 
 @dataclasses.dataclass(frozen=True, repr=False)
@@ -64,44 +65,6 @@ class FallRecording:
 
     def __repr__(self):  # short and content-addressed
         return f"FallRecording(sha256={self.sha256[:12]}, {self.kind}, n={self.n_samples})"
-
-
-def is_standard_fall(options: BodyLevelOptions | None) -> bool:
-    """Whether ``options`` are the thesis's standard fall: Section 4.2's initial conditions and every default."""
-    if options is None:
-        return True
-    try:
-        return bool(options == BodyLevelOptions()) and dataclasses.asdict(options.fall) == dataclasses.asdict(FallOptions())
-    except (TypeError, ValueError):  # something not comparable (a recording's arrays): not the default
-        return False
-
-
-def fall_conditions(options: BodyLevelOptions | None, *, recording_name: str | None = None) -> tuple[bool, list]:
-    """``(standard, rows)``: whether these are the thesis defaults, and the conditions as (label, words) rows."""
-    bl = options if options is not None else BodyLevelOptions()
-    f = bl.fall
-    rows = []
-    if f.drop_height_m is not None:
-        rows.append(("Fall from", f"a protected drop from {f.drop_height_m:g} m hip height, released from rest "
-                                  "(Section 4.4)"))
-    else:
-        rows.append(("Fall from", "standing (Section 4.2)"))
-        rows.append(("Initial angles α, β, γ", f"{f.alpha_deg:g}, {f.beta_deg:g}, {f.gamma_deg:g} deg"))
-        rows.append(("Initial rates dα/dt, dβ/dt, dγ/dt",
-                     f"{f.alpha_rate_deg_s:g}, {f.beta_rate_deg_s:g}, {f.gamma_rate_deg_s:g} deg/s"))
-    rows.append(("Trunk angle κ", f"{f.kappa_deg:g} deg"))
-    torques = f.torques if isinstance(f.torques, str) else "recorded"
-    words = _TORQUE_WORDS.get(torques, "as given")
-    if torques == "recorded" and recording_name:
-        words += f" ({recording_name})"
-    rows.append(("Joint torques", words))
-    if bl.stiffness_n_per_m is not None:
-        rows.append(("Hip stiffness K, damping C", f"given: {bl.stiffness_n_per_m / 1e3:g} kN/m, "
-                                                   f"{(bl.damping_n_s_per_m or 0.0) / 1e3:g} kN·s/m"))
-    else:
-        rows.append(("Hip stiffness K, damping C", f"from the {_KC_WORDS.get(bl.kc_source, 'chosen')} correlations "
-                                                   "(Tables 4.1/4.2)"))
-    return is_standard_fall(options), rows
 
 
 class FallInputs(param.Parameterized):

@@ -11,6 +11,11 @@ The numbers come from :class:`hipapp.state.AppState`'s background ensemble
 (a quick preview first, then the case's full N); its status arrives from
 that thread and is handed to this session's document (``add_next_tick_callback``).
 Plots are plain Bokeh figures whose data are replaced in place.
+
+The single fall is called the "standard" one only when the case's fall is the
+thesis's defaults (``AppState.fall_conditions``); the words are the core's
+(:mod:`hipfrac_core.report.content`, :mod:`hipfrac_core.report.fall_conditions`),
+the same as the report's.
 """
 from __future__ import annotations
 
@@ -27,10 +32,12 @@ from hipfrac_core.report.content import (
     ENSEMBLE_CAVEAT,
     ENSEMBLE_FIGURE_CAPTION,
     PRIOR_LABELS,
+    ensemble_figure_caption,
     ensemble_intro,
     ensemble_rows,
     prior_rows,
 )
+from hipfrac_core.report.fall_conditions import single_fall_label
 from hipfrac_core.report.figures import ROI_LABELS
 
 from ..state import COMPUTING, AppState, EnsembleStatus, HipfracError
@@ -93,25 +100,13 @@ def driver_rows(drivers) -> list[tuple[str, float]]:
     return sorted(rows, key=lambda r: -abs(r[1]))
 
 
-#: The core's words for the single fall, and what the Stress step says instead when the fall is not the
-#: thesis's standard one (its conditions are listed above the ensemble).
-_NOT_STANDARD = (("one standard sideways fall (thesis Section 4.2)", "one sideways fall with the conditions "
-                  "listed above"),
-                 ("single standard fall", "single fall"), ("standard single fall", "single fall"),
-                 ("Standard fall", "Single fall"))
+def _single_fall_legend(standard: bool) -> str:
+    """Legend of the single fall's diamond (the core's words).
 
-
-def _fall_words(text: str, standard: bool) -> str:
-    """``text`` as it is for the thesis's standard fall; else without "standard fall" in it.
-
-    >>> _fall_words("diamond: the single standard fall of the FRI table", False)
-    'diamond: the single fall of the FRI table'
+    >>> _single_fall_legend(False)
+    'single fall (the FRI table)'
     """
-    if standard:
-        return text
-    for old, new in _NOT_STANDARD:
-        text = text.replace(old, new)
-    return text
+    return f"{single_fall_label(standard)} (the FRI table)"
 
 
 def _distribution_figure():
@@ -128,7 +123,7 @@ def _distribution_figure():
              line_color="color", legend_field="case")
     fig.scatter(x="x", y="q50", source=src, marker="dash", size=28, line_color="color", line_width=2.5)
     fig.scatter(x="x", y="single", source=src, marker="diamond", size=13, fill_color="color", line_color="black",
-                legend_label="standard single fall (the FRI table)", name="single-fall")
+                legend_label=_single_fall_legend(True), name="single-fall")
     fig.add_layout(Span(location=1.0, dimension="width", line_dash="dotted", line_color="black", line_width=1.2))
     fig.y_range.start = 0
     fig.xaxis.major_label_orientation = 0.6
@@ -182,7 +177,7 @@ class EnsembleView(pn.viewable.Viewer):
             sizing_mode="stretch_width", styles={"font-size": "0.9em"})
         # Bokeh holds a legend_label as a Value (not a dict): its text is ``.value``
         self._single_legend = next(i for i in self.dist_fig.legend[0].items
-                                   if str(getattr(i.label, "value", "")).startswith("standard single fall"))
+                                   if any(getattr(r, "name", None) == "single-fall" for r in i.renderers))
         self._shown = None
         self.state.add_ensemble_listener(self._on_status)
         self.state.param.watch(lambda *e: self._refresh(), ["revision"])
@@ -210,7 +205,7 @@ class EnsembleView(pn.viewable.Viewer):
         self.progress.visible = busy
         self.status.object = html.escape(self._status_words(st))
         standard = self._standard()
-        self.caption.object = ("<p>" + html.escape(_fall_words(ENSEMBLE_FIGURE_CAPTION, standard)) + "</p><p><b>"
+        self.caption.object = ("<p>" + html.escape(ensemble_figure_caption(standard)) + "</p><p><b>"
                                + html.escape(ENSEMBLE_CAVEAT) + "</b></p>")
         key = (st.case_hash, st.phase, st.n_shown, standard)
         if key != self._shown:
@@ -261,7 +256,7 @@ class EnsembleView(pn.viewable.Viewer):
         self._dist_src.data = data
         self.dist_fig.y_range.end = 1.5 * top  # room for the legend above the boxes
         self.dist_fig.title.text = f"Fracture Risk Index over {d['n']} simulated falls"
-        self._single_legend.label = {"value": _fall_words("standard single fall (the FRI table)", standard)}
+        self._single_legend.label = {"value": _single_fall_legend(standard)}
         rows = list(reversed(driver_rows(st.drivers)))  # Bokeh lists categories bottom-up: strongest on top
         labels = [w for w, _ in rows]
         self.drivers_fig.y_range.factors = labels or ["-"]
@@ -271,14 +266,13 @@ class EnsembleView(pn.viewable.Viewer):
         rep = {"ensemble": d}
         neck = d["load_cases"]["subject_specific"]["neck"]
         self.intro.object = (
-            "<p>" + html.escape(_fall_words(ensemble_intro(rep), standard)) + "</p>"
+            "<p>" + html.escape(ensemble_intro(rep, standard)) + "</p>"
             f'<p><b>Femoral neck, fall model loads: <span class="hipapp-ensemble-neck-share">'
             f"{100 * neck['p_fri_gt_1']:.1f} % ± {100 * neck['p_fri_gt_1_se']:.1f} %</span> of the simulated falls "
             "stress the bone past its yield stress (FRI above 1)</b> -- not a probability of fracture (see below).</p>")
-        table = ensemble_rows(rep)
-        table[0] = [_fall_words(h, standard) for h in table[0]]
+        table = ensemble_rows(rep, standard)
         self.share.object = table_html([[html.escape(c) for c in r] for r in table[1:]], header=table[0])
-        prior = prior_rows(rep)
+        prior = prior_rows(rep, standard)
         self.prior.object = table_html([[html.escape(c) for c in r] for r in prior[1:]], header=prior[0])
 
     def __panel__(self):

@@ -10,6 +10,7 @@ import panel as pn
 import param
 
 from hipfrac_core.femur.heatmap import color_limits, load_symbols  # one rule for the GUI map and the PDF
+from hipfrac_core.report.fall_conditions import FALL_CONDITIONS_TITLE, fall_heading
 
 from ..state import AppState, HipfracError, plain_words, refusal_text
 from ._common import fmt, later, message_pane, table_html
@@ -267,9 +268,8 @@ def conditions_html(state) -> str:
         standard, rows = state.fall_conditions()
     except HipfracError as exc:  # options the core refuses: the Fall step says which
         return f"<p>{html.escape(refusal_text(exc))}</p>"
-    head = ("The thesis's standard sideways fall (Section 4.2 initial conditions, default model options)"
-            if standard else "Set on the Fall step (changed from the thesis's defaults)")
-    return (f'<b>Fall conditions</b><p class="hipapp-fall-standard">{html.escape(head)}.</p>'
+    return (f"<b>{html.escape(FALL_CONDITIONS_TITLE)}</b>"
+            f'<p class="hipapp-fall-standard">{html.escape(fall_heading(standard))}.</p>'
             + table_html([[html.escape(k), html.escape(v)] for k, v in rows]))
 
 

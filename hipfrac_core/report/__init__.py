@@ -12,6 +12,11 @@ tell a mixed or incomplete set (:mod:`hipfrac_core.report.report_set`).
 Reports are de-identified unless ``include_identifiers`` (no patient ID,
 DICOM name/ID/birth date or image paths).
 
+Fall conditions (issue 19): every report lists the conditions the fall was
+simulated with (a "Fall conditions" section in the PDF and HTML,
+``fall_conditions`` in report.json) and calls the fall "standard" only when
+they are the thesis's defaults (:mod:`hipfrac_core.report.fall_conditions`).
+
 Patient history (issue 14): ``trend=`` (a :class:`~hipfrac_core.report.trend.Trend`
 of the patient's visits, this one included, built by the caller from the
 case store) adds a "Trend over visits" section -- a plot and a table of
@@ -30,6 +35,7 @@ from pathlib import Path
 
 from hipfrac_core.errors import InputError, OutputError
 from hipfrac_core.io_utils import safe_join, to_jsonable
+from hipfrac_core.report.fall_conditions import fall_conditions_record
 from hipfrac_core.report.publish import check_target, publish_folder
 from hipfrac_core.report.report_set import case_hash_of, is_report_file, read_report_set, sibling_digests
 from hipfrac_core.report.trend import Trend
@@ -80,6 +86,12 @@ def build_report_dict(assessment, *, include_identifiers: bool = False, files=()
                       trend: Trend | None = None) -> dict:
     """The report JSON: the assessment record (de-identified unless asked) plus report metadata.
 
+    ``fall_conditions``: the conditions the fall was simulated with, from the
+    assessment's body-level options, as ``{"standard": bool, "rows": [[label,
+    words], ...]}`` (:func:`hipfrac_core.report.fall_conditions.fall_conditions`);
+    ``standard`` is True only for the thesis's defaults (Section 4.2), and
+    every text of the report about the single fall follows it.
+
     ``ensemble``: the fall-ensemble object of this case (``EnsembleResult.to_dict()``
     plus ``case_hash``, e.g. :func:`hipfrac_core.ensemble.run_case_ensemble`),
     stored as ``ensemble`` with its caveat in ``report.ensemble_meaning``.  One
@@ -94,6 +106,8 @@ def build_report_dict(assessment, *, include_identifiers: bool = False, files=()
     from hipfrac_core.report import content as C
 
     rep = assessment.to_dict(include_identifiers=include_identifiers, include_paths=False)
+    # the fall the results are for, and whether it is the thesis's standard one (fall_conditions.py)
+    rep["fall_conditions"] = fall_conditions_record(getattr(getattr(assessment, "options", None), "body_level", None))
     rep["report"] = {"include_identifiers": bool(include_identifiers), "fri_meaning": C.FRI_MEANING,
                      "treatment_threshold": C.TREATMENT_THRESHOLD, "limitations": list(C.LIMITATIONS),
                      "files": list(files)}

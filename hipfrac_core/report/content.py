@@ -3,16 +3,31 @@
 Everything is taken from the report JSON (the de-identified assessment
 record), so the PDF, the HTML and report.json always agree.  Units are in
 every label.
+
+The fall: report.json's ``fall_conditions`` (:mod:`hipfrac_core.report.fall_conditions`)
+lists the conditions the fall was simulated with and says whether they are
+the thesis's standard fall (Section 4.2).  Every text here about the single
+fall takes ``standard`` (by default read from the report dict,
+:func:`~hipfrac_core.report.fall_conditions.standard_of`) and says
+"standard" only for the thesis's defaults.
 """
 from __future__ import annotations
 
 from hipfrac_core.body.route import BodyRoute
+from hipfrac_core.report.fall_conditions import (
+    FALL_CONDITIONS_TITLE,
+    fall_heading,
+    single_fall_label,
+    standard_of,
+    the_single_fall,
+)
 from hipfrac_core.report.figures import CASE_LABELS, ENSEMBLE_CASE_LABELS, ROI_LABELS
 
 __all__ = ["FRI_MEANING", "TREATMENT_THRESHOLD", "LIMITATIONS", "patient_rows", "fri_rows", "load_rows",
            "user_warnings", "head_method", "bmd_rows", "provenance_rows", "fmt", "ENSEMBLE_TITLE", "ENSEMBLE_CAVEAT", "ENSEMBLE_FIGURE_CAPTION",
            "ENSEMBLE_CASE_LABELS", "PRIOR_LABELS", "UNCERTAINTY_LABELS", "ensemble_intro", "ensemble_rows",
-           "prior_rows", "sensitivity_rows", "sensitivity_note", "uncertainty_rows"]
+           "prior_rows", "sensitivity_rows", "sensitivity_note", "uncertainty_rows", "FALL_CONDITIONS_TITLE",
+           "fall_condition_rows", "fall_conditions_heading", "ensemble_figure_caption", "is_standard"]
 
 FRI_MEANING = (
     "The Fracture Risk Index (FRI) of a region is the von Mises stress divided by the bone's yield stress, "
@@ -177,11 +192,23 @@ ENSEMBLE_CAVEAT = (
     "measured frequency, and no FRI threshold for fracture or for treatment has been established (thesis "
     "Section 7.2). Read the share as how robust the single-fall result is to the details of the fall."
 )
-ENSEMBLE_FIGURE_CAPTION = (
-    "Fracture Risk Index over the simulated falls, per region and load case. Box: the middle half of the falls "
-    "(25th to 75th percentile); line in the box: median; whiskers: 5th to 95th percentile; diamond: the single "
-    "standard fall of the FRI table. Dotted line: FRI = 1, the stress reaching the bone's yield stress."
-)
+
+
+def ensemble_figure_caption(standard: bool) -> str:
+    """Caption of the ensemble figure; the diamond is the "single standard fall" only for the thesis's defaults.
+
+    >>> "standard" in ensemble_figure_caption(False)
+    False
+    """
+    single = "single standard fall" if standard else "single fall"
+    return ("Fracture Risk Index over the simulated falls, per region and load case. Box: the middle half of the "
+            "falls (25th to 75th percentile); line in the box: median; whiskers: 5th to 95th percentile; diamond: "
+            f"the {single} of the FRI table. Dotted line: FRI = 1, the stress reaching the bone's yield stress.")
+
+
+#: The caption for the thesis's standard fall (:func:`ensemble_figure_caption`).
+ENSEMBLE_FIGURE_CAPTION = ensemble_figure_caption(True)
+
 #: Components of the fall prior, in clinicians' words.
 PRIOR_LABELS = {
     "initial_angles": "Body posture at the start of the fall",
@@ -206,22 +233,42 @@ def _pct(v, digits: int = 1) -> str:
     return fmt(v, digits, 100.0)
 
 
-def ensemble_intro(rep: dict) -> str:
-    """What the section shows, for a clinician."""
+def is_standard(rep: dict, standard: bool | None = None) -> bool:
+    """``standard`` when given, else the report's own (``fall_conditions.standard``; False when it has none)."""
+    return standard_of(rep) if standard is None else bool(standard)
+
+
+def fall_conditions_heading(rep: dict) -> str:
+    """The sentence above the fall conditions: the thesis's standard fall, or changed from its defaults."""
+    return fall_heading(is_standard(rep))
+
+
+def fall_condition_rows(rep: dict) -> list[list[str]]:
+    """Header + the report's ``fall_conditions.rows`` (label, words; units and thesis sections in the words)."""
+    rows = ((rep.get("fall_conditions") or {}).get("rows")) or []
+    return [["Condition", "As simulated"]] + [[str(label), str(words)] for label, words in rows]
+
+
+def ensemble_intro(rep: dict, standard: bool | None = None) -> str:
+    """What the section shows, for a clinician (``standard``: see :func:`is_standard`)."""
     e = rep.get("ensemble") or {}
     n = e.get("n", "?")
-    return (f"The FRI table above is for one standard sideways fall (thesis Section 4.2). Real falls differ in "
+    return (f"The FRI table above is for {the_single_fall(is_standard(rep, standard))}. Real falls differ in "
             f"posture, speed, direction and muscle bracing, and the measurements behind the model have errors. "
             f"Here {n} plausible falls of this patient were simulated, varying these within the ranges listed "
             f"below, to show how much the Fracture Risk Index depends on the details of the fall. Simulated falls "
             f"in which the hip did not strike the ground ({e.get('n_no_impact', 0)}) are left out.")
 
 
-def ensemble_rows(rep: dict) -> list[list[str]]:
-    """Header + one row per load case and region: median, 5-95 % range, share past yield +- SE, single fall."""
+def ensemble_rows(rep: dict, standard: bool | None = None) -> list[list[str]]:
+    """Header + one row per load case and region: median, 5-95 % range, share past yield +- SE, single fall.
+
+    The last column is the "Standard fall" only for the thesis's defaults (``standard``: see :func:`is_standard`).
+    """
     e = rep.get("ensemble") or {}
+    single = "Standard fall" if is_standard(rep, standard) else "Single fall"
     rows = [["Region", "Load case", "Median FRI (-)", "5-95 % range of FRI (-)",
-             "Simulated falls with FRI > 1 (% ± SE)", "Standard fall: FRI (-), percentile (%)"]]
+             "Simulated falls with FRI > 1 (% ± SE)", f"{single}: FRI (-), percentile (%)"]]
     cases = [c for c in ENSEMBLE_CASE_LABELS if c in (e.get("load_cases") or {})]
     for roi, label in ROI_LABELS.items():
         for c in cases:
@@ -234,7 +281,7 @@ def ensemble_rows(rep: dict) -> list[list[str]]:
     return rows
 
 
-def _component_range(name: str, c: dict, scale: float) -> str:
+def _component_range(name: str, c: dict, scale: float, standard: bool = True) -> str:
     """Short description of one prior component's spread (resolved prior)."""
     try:
         if name == "initial_angles":
@@ -246,7 +293,7 @@ def _component_range(name: str, c: dict, scale: float) -> str:
             return "SD " + " / ".join(f"{scale * float(sd[a]):.0f}" for a in ("alpha", "beta", "gamma")) + " deg/s"
         if name in ("kappa", "impact_angle"):
             lo, hi = scale * float(c["low_deg"]), scale * float(c["high_deg"])
-            return f"{lo:.0f} to {hi:.0f} deg added to the standard fall's"
+            return f"{lo:.0f} to {hi:.0f} deg added to the {single_fall_label(standard)}'s"
         if name == "torque_model":
             return (f"{100 * scale * float(c['p_stiffness']):.0f} % of falls braced (joint stiffness "
                     f"{float(c['stiffness_scale_low']):.1f}-{float(c['stiffness_scale_high']):.1f} x), "
@@ -269,8 +316,12 @@ def _component_range(name: str, c: dict, scale: float) -> str:
     return "see the fall prior file"
 
 
-def prior_rows(rep: dict) -> list[list[str]]:
-    """Header + one row per prior component: what was varied and by how much (or 'not varied')."""
+def prior_rows(rep: dict, standard: bool | None = None) -> list[list[str]]:
+    """Header + one row per prior component: what was varied and by how much (or 'not varied').
+
+    ``standard``: whether the single fall the ranges are added to is the standard one (:func:`is_standard`).
+    """
+    std = is_standard(rep, standard)
     prior = (rep.get("ensemble") or {}).get("prior") or {}
     comps = prior.get("components") or {}
     scale = float(prior.get("scale", 1.0) or 0.0)
@@ -278,7 +329,7 @@ def prior_rows(rep: dict) -> list[list[str]]:
     for name, label in PRIOR_LABELS.items():
         c = comps.get(name) or {}
         on = bool(c.get("enabled")) and scale > 0
-        rows.append([label, _component_range(name, c, scale) if on else "not varied"])
+        rows.append([label, _component_range(name, c, scale, std) if on else "not varied"])
     return rows
 
 

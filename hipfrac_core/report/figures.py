@@ -25,6 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
+from hipfrac_core.report.fall_conditions import single_fall_label, standard_of
+
 __all__ = ["overlay_png", "heatmap_png", "force_history_png", "fri_bars_png", "ensemble_png", "trend_png",
            "all_figures",
            "CASE_LABELS", "ENSEMBLE_CASE_LABELS", "ENSEMBLE_CASE_COLOURS",
@@ -239,7 +241,7 @@ def ensemble_png(record: dict) -> bytes | None:
         if pts:
             ax.plot([p[0] for p in pts], [p[1] for p in pts], "D", color="k", mfc=col, ms=5, zorder=5)
         handles.append(Patch(facecolor=col, alpha=0.35, edgecolor=col, label=ENSEMBLE_CASE_LABELS[c]))
-    handles.append(Line2D([], [], marker="D", ls="", color="k", mfc="w", label="standard single fall"))
+    handles.append(Line2D([], [], marker="D", ls="", color="k", mfc="w", label=single_fall_label(standard_of(record))))
     ax.axhline(1.0, color="k", lw=0.8, ls=":")
     ax.set_xticks(range(len(ROI_LABELS)), [v.replace(" proximal femur", "") for v in ROI_LABELS.values()],
                   fontsize=8)

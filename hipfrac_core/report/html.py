@@ -47,7 +47,7 @@ def _ensemble_parts(rep: dict, figures: dict) -> list[str]:
     parts = [f"<h2>{_e(C.ENSEMBLE_TITLE)}</h2>", f"<p>{_e(C.ensemble_intro(rep))}</p>",
              f"<p><b>{_e(C.ENSEMBLE_CAVEAT)}</b></p>",
              _img(figures.get("ensemble"), "Fracture Risk Index over the simulated falls"),
-             f"<p class=\"small\">{_e(C.ENSEMBLE_FIGURE_CAPTION)}</p>",
+             f"<p class=\"small\">{_e(C.ensemble_figure_caption(C.is_standard(rep)))}</p>",
              _table(C.ensemble_rows(rep), header=True), _table(C.prior_rows(rep), header=True)]
     note = C.sensitivity_note(rep)
     if note:
@@ -92,6 +92,8 @@ def build_html(rep: dict, figures: dict) -> bytes:
               "<h2>Fracture Risk Index (FRI) per region</h2>", _table(C.fri_rows(rep), header=True),
               f"<p><b>What FRI &gt; 1 means:</b> {_e(C.FRI_MEANING)}</p>",
               f"<p><b>{_e(C.TREATMENT_THRESHOLD)}</b></p>",
+              f"<h2>{_e(C.FALL_CONDITIONS_TITLE)}</h2>", f"<p>{_e(C.fall_conditions_heading(rep))}.</p>",
+              _table(C.fall_condition_rows(rep), header=True),
               "<h2>Loads from the fall simulation</h2><div class=\"row\"><div>", _table(C.load_rows(rep)),
               "</div><div>", _img(figures.get("force_history"), "force history"), "</div></div>",
               "<h2>FRI by region and load case</h2>", _img(figures.get("fri_bars"), "FRI bars")]

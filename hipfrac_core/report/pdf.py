@@ -2,11 +2,13 @@
 
 Page 1: patient, hip image with contour/head circle/axes/ROIs, von Mises
 heatmap, the FRI table per region and load case, what FRI > 1 means, bone
-density and T-score.  Page 2: loads (impact and joint force, velocity,
-effective mass, K, C), force history and FRI plots, warnings, limitations
-(Section 6.6), the treatment-threshold caveat (Section 7.2), method,
-software version and provenance.  With a fall ensemble
-(``rep["ensemble"]``) a further section follows the FRI plots: the FRI
+density and T-score.  Page 2: the fall conditions (the initial conditions
+and model options the fall was simulated with, and whether they are the
+thesis's standard fall) beside the FRI plot, loads (impact and joint force,
+velocity, effective mass, K, C) and the force history, warnings,
+limitations (Section 6.6), the treatment-threshold caveat (Section 7.2),
+method, software version and provenance.  With a fall ensemble
+(``rep["ensemble"]``) a further section follows the loads: the FRI
 distribution figure, its table, what was varied, and the caveat that the
 share of falls past yield is not a fracture probability.  With a patient
 history (``rep["trend"]``, more than one visit) a "Trend over visits"
@@ -74,7 +76,8 @@ def _ensemble_story(rep: dict, figures: dict, styles, W: float, P) -> list:
     out = [Paragraph(escape(C.ENSEMBLE_TITLE), styles["H2"]), P(C.ensemble_intro(rep)),
            Paragraph(f"<b>{escape(C.ENSEMBLE_CAVEAT)}</b>", styles["Body"])]
     if figures.get("ensemble"):
-        out += [_image(figures["ensemble"], 120 * mm, styles), P(C.ENSEMBLE_FIGURE_CAPTION, "Small")]
+        out += [_image(figures["ensemble"], 120 * mm, styles),
+                P(C.ensemble_figure_caption(C.is_standard(rep)), "Small")]
     widths = [30 * mm, 44 * mm, 18 * mm, 27 * mm, 30 * mm]
     widths.append(W - sum(widths))
     out += [Spacer(1, 3), _table(_wrap_rows(er, styles, limit=16, header=True), widths, header=True), Spacer(1, 3),
@@ -150,12 +153,23 @@ def build_pdf(rep: dict, figures: dict) -> bytes:
     ncol = max(len(fr[0]) - 1, 1)
     story += [_table(_wrap_rows(fr, styles, header=True), [38 * mm] + [(W - 38 * mm) / ncol] * ncol, header=True),
               Spacer(1, 3), P("What FRI > 1 means: " + C.FRI_MEANING), P(C.TREATMENT_THRESHOLD)]
-    story += [PageBreak(), Paragraph("Loads from the fall simulation", styles["H2"]),
+    # page 2: the fall the results are for, beside the FRI by region; then the loads of that fall
+    fall_w = W - 90 * mm if figures.get("fri_bars") else W
+    fall = [Paragraph(escape(C.FALL_CONDITIONS_TITLE), styles["H2"]), P(C.fall_conditions_heading(rep) + ".", "Small"),
+            _table(_wrap_rows(C.fall_condition_rows(rep), styles, limit=12, header=True),
+                   [30 * mm, fall_w - 32 * mm], header=True)]
+    if figures.get("fri_bars"):
+        story += [PageBreak(),
+                  Table([[fall, [Paragraph("FRI by region and load case", styles["H2"]),
+                                 _image(figures["fri_bars"], 86 * mm, styles)]]],
+                        colWidths=[W - 88 * mm, 88 * mm],
+                        style=[("VALIGN", (0, 0), (-1, -1), "TOP")])]
+    else:
+        story += [PageBreak(), KeepTogether(fall)]
+    story += [Paragraph("Loads from the fall simulation", styles["H2"]),
               Table([[_table(C.load_rows(rep), [62 * mm, 22 * mm]),
                       _image(figures.get("force_history"), W - 90 * mm, styles)]],
                     colWidths=[88 * mm, W - 88 * mm], style=[("VALIGN", (0, 0), (-1, -1), "TOP")])]
-    if figures.get("fri_bars"):
-        story += [Paragraph("FRI by region and load case", styles["H2"]), _image(figures["fri_bars"], 95 * mm, styles)]
     if rep.get("trend"):
         story += _trend_story(rep, figures, styles, W, P)
     if rep.get("ensemble"):
