@@ -128,3 +128,28 @@ def test_the_gui_and_the_cli_name_the_same_inputs_alike(ensemble, tmp_path, caps
         cli_rep = json.loads((tmp_path / "cli" / "report.json").read_text())
         assert rep["ensemble"]["case_hash"] == cli_rep["ensemble"]["case_hash"] == cli["case_hash"]
         assert rep["ensemble"]["prior"] == cli_rep["ensemble"]["prior"]  # the same resolved prior, not null
+
+
+def test_the_stress_step_says_standard_fall_only_for_the_thesis_defaults():
+    """The Stress step (its conditions box and the ensemble's words) lists the fall used; "standard" only
+    for Section 4.2's defaults (issue 19)."""
+    s = AppState(ensemble_n=16)
+    app = App(state=s, demo=False)
+    s.load_demo()
+    s.compute_ensemble()
+    stress = app.views["stress"]
+    stress.active = True
+    stress._refresh()
+    stress.ensemble._refresh()
+    assert "standard" in stress.conditions.object.lower()
+    s.alpha_deg = 15.0
+    s.compute_ensemble()
+    stress._refresh()
+    stress.ensemble._refresh()
+    words = " ".join(str(p.object) for p in (stress.conditions, stress.ensemble.intro, stress.ensemble.caption,
+                                               stress.ensemble.share, stress.ensemble.prior))
+    assert "15, " in stress.conditions.object  # the angles as used
+    assert "standard fall" not in words.lower() and "standard sideways fall" not in words.lower()
+    s.alpha_deg = float(AppState.param.alpha_deg.default)  # back to the thesis defaults
+    stress._refresh()
+    assert "standard" in stress.conditions.object.lower()
