@@ -33,7 +33,7 @@ HEAVY = ("numpy", "scipy", "matplotlib", "sqlalchemy", "dask", "distributed", "s
          "bokeh", "holoviews", "sympy", "skfem", "triangle", "PIL", "pandas")
 
 #: hipfrac_core modules a ``--help`` may import: the command-line layer and the (light) error classes.
-HELP_MODULES_OK = ("hipfrac_core", "hipfrac_core.errors", "hipfrac_core.cli")
+HELP_MODULES_OK = ("hipfrac_core", "hipfrac_core._version", "hipfrac_core.errors", "hipfrac_core.cli")
 
 PUBLIC = [n for n in hipfrac_core.__all__ if n != "__version__"]
 
@@ -124,7 +124,7 @@ def test_py_typed_ships():
 def test_import_hipfrac_core_imports_nothing_heavy():
     modules, _ = _modules_after("import hipfrac_core\nassert 'Patient' in dir(hipfrac_core)")
     assert _heavy(modules) == []
-    assert [m for m in modules if m.startswith("hipfrac")] == ["hipfrac_core"]
+    assert [m for m in modules if m.startswith("hipfrac")] == ["hipfrac_core", "hipfrac_core._version"]
 
 
 def _help_commands() -> list[tuple[str, ...]]:
