@@ -53,7 +53,7 @@ class Range:
         """Whether ``value`` is a finite real number within the range (bools are not numbers here)."""
         # numbers.Real: numpy scalars from a pandas manifest are numbers too
         return (not isinstance(value, bool) and isinstance(value, numbers.Real) and math.isfinite(value)
-                and self.lo <= value <= self.hi)
+                and self.lo <= float(value) <= self.hi)
 
     def check(self, value: Any, *, name: str | None = None, error: type[HipfracError] = InputError) -> float:
         """``float(value)`` if it is in range, else ``error`` naming the key (or ``name``), range and unit."""

@@ -260,6 +260,12 @@ def _torque_model(body, params, opts: FallOptions, q0):
     return model, "recorded", model
 
 
+def _terminal_event(fn: Any, *, direction: float) -> None:
+    """Mark ``fn`` a terminal solve_ivp event crossing in ``direction`` (scipy reads function attributes)."""
+    fn.terminal = True
+    fn.direction = direction
+
+
 def simulate_fall(body: BodySegments, options: FallOptions = FallOptions()) -> FallResult:
     """Integrate the fall from the initial posture to the impact instant.
 
@@ -332,14 +338,12 @@ def simulate_fall(body: BodySegments, options: FallOptions = FallOptions()) -> F
         eps = math.radians(opts.epsilon_deg) if opts.epsilon_deg is not None else math.acos(min(1.0, w2 / L))
         return eps - a
 
-    ev_contact.terminal = True
-    ev_contact.direction = -1
+    _terminal_event(ev_contact, direction=-1)
 
     def ev_knee(t, y):
         return 0.9999 - abs(ratio * math.sin(y[1]))
 
-    ev_knee.terminal = True
-    ev_knee.direction = -1
+    _terminal_event(ev_knee, direction=-1)
 
     t_start = time.perf_counter()
     sol = solve_ivp(rhs, (0.0, opts.t_max_s), np.concatenate([q0, qd0]), method=opts.method,

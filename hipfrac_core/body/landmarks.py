@@ -88,7 +88,7 @@ def crotch_row(mask: np.ndarray, x_mid: float, row_start: int) -> int | None:
     between the legs; the crotch is the row just above it.
     """
     c = int(round(x_mid))
-    col = mask[:, max(c - 1, 0) : c + 2].all(axis=1)
+    col = np.asarray(mask[:, max(c - 1, 0) : c + 2].all(axis=1))
     r = row_start
     if not col[r]:
         return None

@@ -140,7 +140,7 @@ def run_body_level(body: BodySegments, options: BodyLevelOptions = BodyLevelOpti
     warns = list(body_notes_warnings(body)) + list(fall.warnings)
     q_imp = fall.q_impact_rad
     em = effective_mass(body, q_imp, kappa_rad=fall.kappa_rad)
-    if options.stiffness_n_per_m is not None:
+    if options.stiffness_n_per_m is not None and options.damping_n_s_per_m is not None:  # both or neither
         K, C, src = float(options.stiffness_n_per_m), float(options.damping_n_s_per_m), "given"
         for what, v, (lo, hi), unit in (("K", K, K_PLAUSIBLE_N_PER_M, "N/m"), ("C", C, C_PLAUSIBLE_N_S_PER_M, "N s/m")):
             if not lo <= v <= hi:

@@ -19,13 +19,15 @@ Units: SI (kg, m, kg m^2).
 """
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 __all__ = ["link_parameters"]
 
 
 def link_parameters(mass_px_kg: np.ndarray, x_m: np.ndarray, z_m: np.ndarray,
-                    distal_m, proximal_m) -> dict[str, float]:
+                    distal_m, proximal_m) -> dict[str, Any]:
     """Mass, CoM and inertia of one link from pixel masses (Eq. 4.3, CoM form per errata).
 
     Parameters

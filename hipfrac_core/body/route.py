@@ -89,7 +89,7 @@ def check_stt_m(stt_m: Any, *, what: str = "measured STT") -> float | None:
     lo, hi = STT_RANGE_M
     if isinstance(stt_m, bool) or not isinstance(stt_m, numbers.Real) or not math.isfinite(stt_m):
         raise BodyParameterError(f"{what} must be a number of mm, got {stt_m!r}")
-    if not lo <= stt_m <= hi:
+    if not lo <= float(stt_m) <= hi:
         raise BodyParameterError(f"{what} must be {lo * 1e3:g}-{hi * 1e3:g} mm (typically 8-45 mm), "
                                  f"got {stt_m * 1e3:g} mm")
     return float(stt_m)

@@ -111,7 +111,9 @@ class JointStiffness:
             dG = (eom.gravity_vector(params, q0 + dq)[i] - eom.gravity_vector(params, q0 - dq)[i]) / (2 * h)
             k[i] = stiffness_scale * abs(dG)
             c[i] = 2.0 * damping_ratio * np.sqrt(k[i] * H[i, i])
-        return cls(q0_rad=tuple(q0), stiffness_n_m_per_rad=tuple(k), damping_n_m_s_per_rad=tuple(c))
+        return cls(q0_rad=(float(q0[0]), float(q0[1]), float(q0[2])),
+                   stiffness_n_m_per_rad=(float(k[0]), float(k[1]), float(k[2])),
+                   damping_n_m_s_per_rad=(float(c[0]), float(c[1]), float(c[2])))
 
 
 @dataclass(frozen=True)
@@ -229,7 +231,7 @@ class RecordedTorques:
     duration_s: float
     after: str = "zero"
     trajectory: PolynomialTrajectory | None = None
-    params: object = None
+    params: eom.EomParams | None = None
     name: str = "recorded"
     source: str = "recording"
 
@@ -247,6 +249,9 @@ class RecordedTorques:
     def _dyn(self, q, qd):
         from hipfrac_core.body import _eom_generated as gen
 
+        if self.params is None:
+            raise RecordingError("recorded moments from a trajectory need the body's EomParams; build with "
+                                 "from_polynomial or from_samples")
         return gen.dynamics(self.params.as_tuple(), q, qd)
 
     @classmethod
