@@ -128,7 +128,7 @@ class _Stages:
     """Stage timer with an optional tqdm bar on stderr."""
 
     def __init__(self, show: bool):
-        self.t = {}
+        self.t: dict[str, float] = {}
         self._last = time.perf_counter()
         self.bar = None
         if show:

@@ -76,7 +76,7 @@ def narrowest_section(contour, head_center, p_start, p_end, *, step_px: float, i
     if np.linalg.norm(b - a) < 1e-6:
         return None, None
     d = _unit(0.5 * (a + b) - c) if np.linalg.norm(0.5 * (a + b) - c) > 1e-6 else _unit(b - a)
-    best = (None, None)
+    best: tuple[np.ndarray | None, float | None] = (None, None)
     for _ in range(iterations):
         t0, t1 = sorted((float(np.dot(a - c, d)), float(np.dot(b - c, d))))
         t = np.arange(t0, t1 + 1e-9, step_px)

@@ -189,7 +189,7 @@ class FemurGeometry:
     ok: bool
     side: str | None
     spacing_mm: float
-    image_shape: tuple[int, int]
+    image_shape: tuple[int, ...]  # (rows, cols); shorter for an input that is no image (a failed result)
     failed_step: str | None = None
     reason: str | None = None
     mask: np.ndarray | None = None

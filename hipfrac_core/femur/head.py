@@ -172,7 +172,7 @@ def outline_corners(mask, center, radius, neck_dir, *, arc_px: float):
     x0, x1 = max(int(cx - pad), 0), min(int(cx + pad) + 1, cols)
     y0, y1 = max(int(cy - pad), 0), min(int(cy + pad) + 1, rows)
     sub = ndimage.gaussian_filter(mask[y0:y1, x0:x1].astype(float), 0.7)
-    best = {-1: (0.0, None), 1: (0.0, None)}
+    best: dict[int, tuple[float, tuple[float, float] | None]] = {-1: (0.0, None), 1: (0.0, None)}
     nd = np.asarray(neck_dir, float)
     for c in measure.find_contours(sub, 0.5):
         p = c[:, ::-1] + [x0, y0]

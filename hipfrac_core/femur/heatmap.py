@@ -132,8 +132,8 @@ def render_heatmap_png(fe_result, *, quantity: str = "von_mises", vmax_mpa: floa
             order = np.argsort(pts[:, 0] + pts[:, 1] * 1e-3)
             ax.plot(pts[order, 0], pts[order, 1], ls=":", lw=2.5, color="0.35")
             at = pts.mean(axis=0) + (np.array([0.0, 2.0]) if "distal" in words else np.array([0.0, -2.0]))
-            ax.text(*at, words, fontsize=7, ha="center", va="top" if "distal" in words else "bottom",
-                    color="0.2")
+            ax.text(float(at[0]), float(at[1]), words, fontsize=7, ha="center",
+                    va="top" if "distal" in words else "bottom", color="0.2")
     loc = getattr(fe_result, "max_von_mises_location_px", None)
     if loc is not None and quantity == "von_mises":
         m = np.asarray(loc, float) * float(mesh.spacing_mm)

@@ -331,7 +331,7 @@ def sideways_fall_loads(model: PlaneStressModel, mesh: FemurMesh, *, case: str, 
     traction = {}
     residual = {}
     for surf, F in forces.items():
-        p = force_to_traction_pa(np.linalg.norm(F), lengths[surf], thickness_m)
+        p = force_to_traction_pa(float(np.linalg.norm(F)), lengths[surf], thickness_m)
         traction[surf] = p
         if load_model == "normal":
             f_s, T, residual[surf] = normal_pressure_load(model, mesh, surf, F, thickness_m=thickness_m)

@@ -13,7 +13,7 @@ the returned nodes are in m (SI, the core's unit).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Mapping
+from typing import Mapping, overload
 
 import numpy as np
 import triangle
@@ -68,6 +68,10 @@ _MARK_CHORD0 = 100
 
 
 
+@overload
+def check_max_area(max_area_mm2: None) -> None: ...
+@overload
+def check_max_area(max_area_mm2: float) -> float: ...
 def check_max_area(max_area_mm2) -> float | None:
     """A target element area in mm^2 within :data:`MAX_AREA_RANGE_MM2`, or None (the default).
 
@@ -234,7 +238,8 @@ def insert_points_on_polygon(poly, points, *, snap_tol: float = 1e-2, max_dist: 
             snapped[k] = (e + 1) % n
         else:
             inserts.setdefault(e, []).append((float(se), k))
-    new_pts, edge_of = [], []
+    new_pts: list[np.ndarray] = []
+    edge_of: list[int] = []
     old_index = np.empty(n, dtype=int)
     point_index = np.empty(len(pts), dtype=int)
     for i in range(n):
@@ -339,16 +344,20 @@ def mesh_femur(geometry: FemurGeometry, *, max_area_mm2: float | None = None,
     """
     if not geometry:
         raise MeshError(f"cannot mesh a failed segmentation ({geometry.failed_step}: {geometry.reason})")
-    for name in ("contour_px", "roi_chords_px", "load_surfaces"):
-        if getattr(geometry, name) is None:
-            raise MeshError(f"FemurGeometry.{name} is missing; the mesher needs it")
+    roi_chords_px, load_surfaces = geometry.roi_chords_px, geometry.load_surfaces
+    if geometry.contour_px is None:
+        raise MeshError("FemurGeometry.contour_px is missing; the mesher needs it")
+    if roi_chords_px is None:
+        raise MeshError("FemurGeometry.roi_chords_px is missing; the mesher needs it")
+    if load_surfaces is None:
+        raise MeshError("FemurGeometry.load_surfaces is missing; the mesher needs it")
     area = DEFAULT_MAX_AREA_MM2 if max_area_mm2 is None else check_max_area(max_area_mm2)
     # P1 is the cheapest order: a mesh too big for it is too big for any solve
     check_fe_size(geometry, area, "p1")
     s = geometry.spacing_mm
     contour = np.asarray(geometry.contour_px, dtype=float) * s
     n0 = len(contour)
-    chords = [(name, c) for name in SECTION_ROIS for c in geometry.roi_chords_px[name]]
+    chords = [(name, c) for name in SECTION_ROIS for c in roi_chords_px[name]]
     ends = np.array([p for _, c in chords for p in c], dtype=float) * s
     poly, pidx, old_index, edge_of = insert_points_on_polygon(
         contour, ends, snap_tol=1e-3 * s + 1e-9, max_dist=3.0 * s
@@ -356,9 +365,9 @@ def mesh_femur(geometry: FemurGeometry, *, max_area_mm2: float | None = None,
     n = len(poly)
     marks = np.full(n, _MARK_FREE, dtype=int)
     for sname in LOAD_SURFACES:
-        if sname not in geometry.load_surfaces:
+        if sname not in load_surfaces:
             raise MeshError(f"load surface {sname!r} missing; expected {LOAD_SURFACES}")
-        covered = set(_surface_edges(geometry.load_surfaces[sname], n0))
+        covered = set(_surface_edges(load_surfaces[sname], n0))
         marks[np.isin(edge_of, list(covered))] = _MARK_SURFACE[sname]
     segs = [(i, (i + 1) % n) for i in range(n)]
     seg_marks = list(marks)

@@ -106,11 +106,11 @@ def render_overlay(image: DXAImage, geometry: FemurGeometry, *, scale: int = 1) 
         cv2.circle(rgb, cen, rad, COLORS["head"], lw, aa, _SHIFT)
         cv2.circle(rgb, cen, 2 << _SHIFT, COLORS["head"], -1, aa, _SHIFT)
     if geometry.load_surfaces and geometry.contour_px is not None:
-        c = np.asarray(geometry.contour_px)
+        contour = np.asarray(geometry.contour_px)
         for name, idx in geometry.load_surfaces.items():
             if len(idx) > 1:
-                col = COLORS["head_surface" if name == "head" else name]
-                cv2.polylines(rgb, [_pts(c[np.asarray(idx)], scale)], False, col, 3 * lw, aa, _SHIFT)
+                colour = COLORS["head_surface" if name == "head" else name]
+                cv2.polylines(rgb, [_pts(contour[np.asarray(idx)], scale)], False, colour, 3 * lw, aa, _SHIFT)
     if not geometry:
         text = f"FAILED {geometry.failed_step}: {geometry.reason or ''}"
         size = 0.35 * max(scale, 1)

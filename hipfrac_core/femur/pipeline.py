@@ -76,6 +76,7 @@ def downstream(px, sm, T, bone, femur0, head, cut, s0, lateral, h, opt, geo, *, 
     """Fill ``geo`` with every field after the head circle (raises Failure)."""
     rows, cols = px.shape
     geo["_step"] = "contour"
+    c: np.ndarray | None
     if user_contour is not None:
         c = ct.clip_polygon_halfplane(np.asarray(user_contour, float), cut[0], cut[1])
         femur = rs.polygon_pixels(px.shape, c)

@@ -268,7 +268,8 @@ def _run(px, h, side, head_circle, neck_region, user_contour, opt, geo):
 
 def _head_evidence(sm, T, head, method, h, geo) -> HeadEvidence:
     """The head step's evidence for the final circle (rays into the final femur's neck skipped)."""
-    circle = tuple(float(v) for v in head)
+    cx, cy, r = (float(v) for v in head)  # (x, y, r) px
+    circle = (cx, cy, r)
     dn = hd.neck_direction_from(geo.get("neck_axis_px"), geo.get("lateral_direction"), circle[:2])
     ev = hd.edge_evidence(sm, T, circle, lambda ang: hd.neck_rays(geo.get("mask"), circle, ang, h, dn), h)
     fit = geo.get("_head_fit") or {}
@@ -447,7 +448,9 @@ def _prefix(px, h, side, user_contour, opt, geo):
     band_h = int(40.0 / h)
     lab, _ = ndimage.label(femur0[rows - band_h:])
     band = lab == np.bincount(lab[-1][lab[-1] > 0]).argmax()
-    mids, widths, ys = [], [], []
+    mids: list[float] = []
+    widths: list[int] = []
+    ys: list[int] = []
     for k in range(band_h - 1, -1, -1):
         xs = np.flatnonzero(band[k])
         if len(xs) == 0:
