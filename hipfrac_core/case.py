@@ -27,7 +27,7 @@ import os
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Mapping
+from typing import TYPE_CHECKING, Any, Mapping, overload
 
 import numpy as np
 
@@ -69,6 +69,12 @@ def file_sha256(path: str | os.PathLike, *, chunk: int = 1 << 20) -> str:
     return h.hexdigest()
 
 
+@overload
+def image_fingerprint(source: None) -> None: ...
+@overload
+def image_fingerprint(source: DXAImage | str | os.PathLike) -> dict: ...
+@overload
+def image_fingerprint(source: Any) -> dict | None: ...
 def image_fingerprint(source: Any) -> dict | None:
     """What of an image input enters the case hash.
 

@@ -138,13 +138,15 @@ def metadata_for(version: int = SCHEMA_VERSION) -> MetaData:
           Column("software_version", String(40), nullable=False),
           Column("created_utc", String(40), nullable=False),
           Index("ix_segmentations_priority", "priority"))
-    review = [Column("id", Integer, primary_key=True, autoincrement=True),
-              Column("segmentation_id", Integer, ForeignKey("segmentations.id"), nullable=False, unique=True),
-              Column("status", String(20), nullable=False),
-              Column("version", Integer, nullable=False),
-              Column("reviewer", String(128), nullable=True),
-              Column("updated_utc", String(40), nullable=True),
-              Column("value_json", Text, nullable=True)]
+    review: list[Column] = [
+        Column("id", Integer, primary_key=True, autoincrement=True),
+        Column("segmentation_id", Integer, ForeignKey("segmentations.id"), nullable=False, unique=True),
+        Column("status", String(20), nullable=False),
+        Column("version", Integer, nullable=False),
+        Column("reviewer", String(128), nullable=True),
+        Column("updated_utc", String(40), nullable=True),
+        Column("value_json", Text, nullable=True),
+    ]
     if version >= 2:
         review.append(Column("comment", Text, nullable=True))
     Table("review_items", md, *review)

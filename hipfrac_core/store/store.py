@@ -54,7 +54,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
 
-from sqlalchemy import delete, insert, select, update
+from sqlalchemy import CursorResult, delete, insert, select, update
 
 from hipfrac_core import __version__
 from hipfrac_core.case import image_fingerprint
@@ -74,6 +74,14 @@ SYSTEM_USER = "hipfrac"
 UNDO_WHAT = "undo"
 
 
+
+
+def _new_id(res: CursorResult) -> int:
+    """The autoincrement id of the row an INSERT just wrote."""
+    pk = res.inserted_primary_key
+    if pk is None:
+        raise StoreError("the database returned no id for the row just inserted")
+    return int(pk[0])
 
 
 def _dumps(value: Any) -> str | None:
@@ -213,7 +221,10 @@ class Store:
     @property
     def schema_version(self) -> int:
         with self.engine.connect() as conn:
-            return mg.current_version(conn)
+            version = mg.current_version(conn)
+        if version is None:  # an open store always has its schema (__init__ creates or checks it)
+            raise StoreError("the store has no schema version; it was emptied while open")
+        return version
 
     # -- patients -----------------------------------------------------------------
     def patient_key(self, patient_id: str) -> str:
@@ -231,9 +242,12 @@ class Store:
         (:meth:`patient_key`).  ``patient_id`` and ``identifiers`` (name,
         birth date ...) are written only with ``store_identifiers=True``.
         """
-        if patient_key is None and patient_id is None:
+        if patient_key is not None:
+            key = str(patient_key).strip()
+        elif patient_id is not None:
+            key = self.patient_key(patient_id)
+        else:
             raise InputError("a patient needs a patient_key or a patient_id to derive one from")
-        key = str(patient_key).strip() if patient_key is not None else self.patient_key(patient_id)
         if not key or len(key) > 128:
             raise InputError(f"patient_key must be 1-128 characters, got {patient_key!r}")
         if not store_identifiers and patient_id is not None and key == str(patient_id).strip():
@@ -308,7 +322,7 @@ class Store:
                 patient_key=patient_key, image_sha256=sha, kind=kind, side=side,
                 spacing_mm=None if spacing is None else float(spacing), acquisition_date=acq,
                 relative_path=rel, created_utc=mg.utc_now()))
-            return int(res.inserted_primary_key[0])
+            return _new_id(res)
 
     def find_scan(self, patient_key: str, image_sha256: str) -> int | None:
         """The id of a patient's scan with this image SHA-256, or None."""
@@ -377,7 +391,7 @@ class Store:
                 fri_json=_dumps(fri), loads_json=_dumps(loads),
                 neck_abmd_g_cm2=None if abmd is None or not math.isfinite(abmd) else float(abmd),
                 software_version=str(soft), visit_date=_date(visit_date, "visit_date"), created_utc=mg.utc_now()))
-            return int(res.inserted_primary_key[0])
+            return _new_id(res)
 
     def withdraw_assessment(self, assessment_id: int) -> None:
         """Remove an assessment whose report could not be published (a visit never stands without its report).
@@ -418,11 +432,11 @@ class Store:
         priority = float(qd["priority"])
         seg, ri = self.tables["segmentations"], self.tables["review_items"]
         with self.engine.begin() as conn:
-            sid = conn.execute(insert(seg).values(
+            sid = _new_id(conn.execute(insert(seg).values(
                 scan_id=scan_id, case_hash=case_hash, geometry_json=_dumps(gd), qa_flags_json=_dumps(qd),
-                priority=priority, software_version=__version__, created_utc=mg.utc_now())).inserted_primary_key[0]
-            rid = conn.execute(insert(ri).values(segmentation_id=sid, status="open", version=1)).inserted_primary_key[0]
-        return self.open_review(int(rid))
+                priority=priority, software_version=__version__, created_utc=mg.utc_now())))
+            rid = _new_id(conn.execute(insert(ri).values(segmentation_id=sid, status="open", version=1)))
+        return self.open_review(rid)
 
     def _item_query(self):
         seg, ri, sc = self.tables["segmentations"], self.tables["review_items"], self.tables["scans"]
