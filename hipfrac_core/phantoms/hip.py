@@ -185,7 +185,7 @@ def sample_hip_params(rng: np.random.Generator, **fixed) -> HipPhantomParams:
     (30.0, True)
     """
     _check_ranges(fixed)  # a given value is refused under its own name, before others are derived from it
-    vals = {k: float(rng.uniform(lo, hi)) for k, (lo, hi) in PARAM_RANGES.items()}
+    vals: dict[str, Any] = {k: float(rng.uniform(lo, hi)) for k, (lo, hi) in PARAM_RANGES.items()}
     # neck width and head size are correlated in real femurs: the neck is
     # 0.55-0.8 of the head diameter, so draw the width within that band
     R = fixed.get("head_radius_mm", vals["head_radius_mm"])
@@ -202,7 +202,7 @@ class HipPhantom:
 
     image: DXAImage
     truth: dict = field(repr=False)
-    clean_bone_g_cm2: np.ndarray = field(repr=False, default=None)
+    clean_bone_g_cm2: np.ndarray | None = field(repr=False, default=None)
 
 
 def _pelvis_map(xx, yy, center, p: HipPhantomParams, rng) -> np.ndarray:

@@ -123,6 +123,7 @@ def dicom_bytes(
     import pydicom
     from pydicom.dataset import Dataset, FileMetaDataset
     from pydicom.uid import (
+        UID,
         ExplicitVRLittleEndian,
         ImplicitVRLittleEndian,
         JPEGBaseline8Bit,
@@ -141,7 +142,7 @@ def dicom_bytes(
     stored, slope, intercept = _quantise(image.pixels, bits)
     rows, cols = stored.shape
 
-    sop_class = _SOP_CLASS.get(modality, _SECONDARY_CAPTURE)
+    sop_class = UID(_SOP_CLASS.get(modality, _SECONDARY_CAPTURE))
     meta = FileMetaDataset()
     meta.MediaStorageSOPClassUID = sop_class
     def uid(part: str):

@@ -243,8 +243,8 @@ def make_whole_body_phantom(
     # -- lengths along the standing body (z up from the sole), m ---------------------------
     lens = {k: v / _REF_HEIGHT_MM[sex] for k, v in _DE_LEVA_LENGTHS_MM[sex].items()}
     if vary_proportions:
-        for k in lens:
-            lens[k] *= 1.0 + 0.025 * float(np.clip(rng.standard_normal(), -2, 2))
+        for seg in lens:
+            lens[seg] *= 1.0 + 0.025 * float(np.clip(rng.standard_normal(), -2, 2))
     chain = lens["shank"] + lens["thigh"] + lens["trunk"] + lens["head"]
     scale = (1.0 - _ANKLE_HEIGHT) * H / chain
     L = {k: v * scale for k, v in lens.items()}
@@ -442,7 +442,7 @@ def make_whole_body_phantom(
     # leaves a step at each cut that would mark the joint line for free.  Ramp the
     # distal side's soft tissue over a band so the map is continuous, then rescale.
     band = 0.04 * H
-    cuts = [("trunk", ("thigh_l", "thigh_r"), z_hip - Z)]
+    cuts: list[tuple[str, tuple[str, ...], np.ndarray]] = [("trunk", ("thigh_l", "thigh_r"), z_hip - Z)]
     for s, side in ((1, "l"), (-1, "r")):
         u = np.array([-s * tan_t, 1.0]) / math.hypot(tan_t, 1.0)
         kx = leg_x(z_knee, s)
@@ -497,8 +497,8 @@ def make_whole_body_phantom(
 
     # -- image formation -----------------------------------------------------------------------
     blurred = dxa_blur(dens * COUNTS_PER_KG_M2, fwhm_mm=fwhm_mm, spacing_mm=spacing_mm, mode="constant")
-    med = float(np.median(blurred[labels > 0]))
-    img = add_noise(blurred, sigma=noise * med, rng=rng)
+    median = float(np.median(blurred[labels > 0]))
+    img = add_noise(blurred, sigma=noise * median, rng=rng)
     img = np.clip(img, 0.0, None)  # detectors do not report negative attenuation
     truth = {
         "kind": "whole_body_phantom",
