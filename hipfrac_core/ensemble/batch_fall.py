@@ -53,6 +53,7 @@ from hipfrac_core.body import kinematics as kin
 from hipfrac_core.body.fall import drop_posture
 from hipfrac_core.body.impact import KC_TABLES, lower_effective_mass, upper_effective_mass
 from hipfrac_core.body.segments import BodyParameterError, BodySegments
+from hipfrac_core.errors import InputError
 from hipfrac_core.units import G
 
 __all__ = ["FallBatch", "BatchFallResult", "BatchImpact", "simulate_falls", "impact_batch",
@@ -377,15 +378,19 @@ class BatchImpact:
     peak_force_n: np.ndarray
     joint_force_at_peak_n: np.ndarray
     time_to_peak_s: np.ndarray
-    ended: np.ndarray = field(default=None)  # hip left the ground before t_max
+    ended: np.ndarray | None = field(default=None)  # hip left the ground before t_max
 
 
 def kc_from_stt(sex: str, stt_m, source: str = "stt", *, body: BodySegments | None = None):
     """K (N/m) and C (N s/m) of Tables 4.1/4.2 for an array of STT values (the "stt" rows),
     or of the body's BW/BH/BMI for the other sources (the rows of the errata-corrected tables)."""
     a, b, c, d = KC_TABLES[sex][source]
-    x = np.asarray(stt_m, float) if source == "stt" else np.full(np.shape(stt_m), float(
-        {"bw": body.mass_kg, "bh": body.height_m, "bmi": body.bmi_kg_m2}[source]))
+    if source == "stt":
+        x = np.asarray(stt_m, float)
+    else:
+        if body is None:
+            raise InputError(f"the {source!r} rows of Tables 4.1/4.2 need the body (its BW, BH and BMI)")
+        x = np.full(np.shape(stt_m), float({"bw": body.mass_kg, "bh": body.height_m, "bmi": body.bmi_kg_m2}[source]))
     return 1e3 * a * x ** b, 1e3 * c * x ** d
 
 

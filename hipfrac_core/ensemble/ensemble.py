@@ -187,7 +187,7 @@ class EnsembleContext:
         if rest.size:
             falls = self._falls(m, rest)
             o = self.options
-            if o.stiffness_n_per_m is not None:
+            if o.stiffness_n_per_m is not None and o.damping_n_s_per_m is not None:  # both or neither
                 K = np.full(rest.size, float(o.stiffness_n_per_m))
                 C = np.full(rest.size, float(o.damping_n_s_per_m))
             else:
@@ -318,7 +318,7 @@ def _share_and_se(x: np.ndarray, thr: float, rep: np.ndarray, method: str) -> tu
 
 
 def _summaries(ctx: EnsembleContext, res: MemberResults, rep, method, thr):
-    out = {}
+    out: dict[str, dict[str, RoiSummary]] = {}
     for case, by_roi in res.fri.items():
         out[case] = {}
         for roi, x_all in by_roi.items():

@@ -211,7 +211,7 @@ class FallPrior:
         """A copy whose derived entries ("thesis-volunteers", "tables-4.1-4.2") are numbers."""
         from hipfrac_core.body.impact import KC_TABLES
 
-        comps = copy.deepcopy(dict(self.components))
+        comps: dict[str, dict[str, Any]] = {k: copy.deepcopy(dict(v)) for k, v in self.components.items()}
         vs = None
         for name, key in (("initial_angles", "cv"), ("initial_rates", "sd_deg_s")):
             c = comps[name]
@@ -232,9 +232,16 @@ class FallPrior:
                          source_path=self.source_path)
 
     # ------------------------------------------------------------------ sampling
-    def _on(self, name: str) -> dict | None:
+    def _on(self, name: str) -> Mapping[str, Any] | None:
         c = self.components[name]
         return c if c.get("enabled", False) and self.scale > 0 else None
+
+    def _sampled(self, name: str) -> Mapping[str, Any]:
+        """Component ``name``, which has a sampling dimension (so it is on)."""
+        c = self._on(name)
+        if c is None:
+            raise InputError(f"fall-prior component {name!r} is switched off but has a sampling dimension")
+        return c
 
     def dimensions(self, centre: Centre) -> list[tuple[str, str]]:
         """(component, parameter) of each unit-cube dimension, in sampling order (resolved prior)."""
@@ -289,28 +296,28 @@ class FallPrior:
         full = lambda v: np.full(n, float(v))  # noqa: E731
         ang = {a: full(getattr(f, f"{a}_deg")) for a in _ANG}
         rate = {a: full(getattr(f, f"{a}_rate_deg_s")) for a in _ANG}
-        c = r._on("initial_angles")
         for a in _ANG:
             if ("initial_angles", a) in col:
+                c = r._sampled("initial_angles")
                 ang[a] = ang[a] + _tn(col[("initial_angles", a)], s * c["cv"][a] * abs(getattr(f, f"{a}_deg")),
                                       c.get("truncate_sd", 3.0))
-        c = r._on("initial_rates")
         for a in _ANG:
             if ("initial_rates", a) in col:
+                c = r._sampled("initial_rates")
                 rate[a] = rate[a] + _tn(col[("initial_rates", a)], s * c["sd_deg_s"][a], c.get("truncate_sd", 3.0))
         kappa = full(f.kappa_deg)
         if ("kappa", "kappa") in col:
-            c = r._on("kappa")
+            c = r._sampled("kappa")
             kappa = kappa + s * (c["low_deg"] + col[("kappa", "kappa")] * (c["high_deg"] - c["low_deg"]))
         angle = full(centre.impact_angle_deg)
         if ("impact_angle", "impact_angle") in col:
-            c = r._on("impact_angle")
+            c = r._sampled("impact_angle")
             angle = angle + s * (c["low_deg"] + col[("impact_angle", "impact_angle")] * (c["high_deg"] - c["low_deg"]))
         stiff = np.full(n, f.torques == "stiffness")
         scale_k = full(f.stiffness_scale)
         zeta = full(f.damping_ratio)
         if ("torque_model", "selector") in col:
-            c = r._on("torque_model")
+            c = r._sampled("torque_model")
             stiff = col[("torque_model", "selector")] < s * c["p_stiffness"]
             zeta = full(c["damping_ratio"])
             if ("torque_model", "stiffness_scale") in col:
@@ -319,17 +326,17 @@ class FallPrior:
                 scale_k = mid + s * (lo - mid + col[("torque_model", "stiffness_scale")] * (hi - lo))
         stt = full(centre.stt_m)
         if ("stt_error", "stt") in col:
-            c = r._on("stt_error")
+            c = r._sampled("stt_error")
             stt = np.maximum(stt + _tn(col[("stt_error", "stt")], s * self._stt_sd(c, centre),
                                        c.get("truncate_sd", 3.0)), c.get("min_stt_m", 0.002))
         kf, cf = np.ones(n), np.ones(n)
-        c = r._on("kc_scatter")
         for key, arr in (("K", kf), ("C", cf)):
             if ("kc_scatter", key) in col:
+                c = r._sampled("kc_scatter")
                 arr *= np.exp(_tn(col[("kc_scatter", key)], s * c["sd_ln"][centre.sex][key], c.get("truncate_sd", 3.0)))
         drop = full(np.nan if f.drop_height_m is None else f.drop_height_m)
         if ("protected_fall", "selector") in col:
-            c = r._on("protected_fall")
+            c = r._sampled("protected_fall")
             hit = col[("protected_fall", "selector")] < s * c["share"]
             h = c["drop_height_low_m"] + col[("protected_fall", "drop_height")] * (
                 c["drop_height_high_m"] - c["drop_height_low_m"])

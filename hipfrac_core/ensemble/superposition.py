@@ -50,6 +50,7 @@ from scipy.sparse.linalg import splu
 from hipfrac_core.errors import InputError
 from hipfrac_core.femur import fem, loads, material
 from hipfrac_core.femur.geometry import ROI_NAMES
+from hipfrac_core.femur.mesh import FemurMesh
 
 __all__ = ["FESuperposition", "ENSEMBLE_CASES", "NORMAL_CHUNK_BYTES", "NORMAL_INFLUENCE_BYTES",
            "p1_stress_operator"]
@@ -212,7 +213,7 @@ class FESuperposition:
 
     stress_pa: Mapping[str, np.ndarray]
     weights: Mapping[str, np.ndarray]
-    mesh: object
+    mesh: FemurMesh
     lateral_direction: tuple
     n_elements: int
     element: str = "p1"
@@ -330,6 +331,9 @@ class FESuperposition:
     def _fri_normal(self, case, impact_force_n, joint_force_n, angle_deg, Wm) -> np.ndarray:
         """(n, R) FRI of the normal-pressure path (module docstring): members' loads, one LU, in chunks."""
         npm = self._normal
+        if npm is None:
+            raise InputError("the normal-pressure FRI needs a superposition built with load_model='normal' "
+                             "(FESuperposition.from_fe)")
         F = np.atleast_1d(np.asarray(impact_force_n, float))
         ang = np.broadcast_to(np.asarray(angle_deg, float), F.shape)
         ss = ENSEMBLE_CASES[case] == "subject-specific"

@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from typing import Mapping
+from typing import Any, Mapping
 
 from hipfrac_core.errors import InputError
 
@@ -53,8 +53,8 @@ class UncertaintyResult:
     seed: int
 
     def to_dict(self) -> dict:
-        out = {"n": self.n, "seed": self.seed, "errors": dict(self.errors), "baseline_median_fri": self.baseline,
-               "factors": {}}
+        out: dict[str, Any] = {"n": self.n, "seed": self.seed, "errors": dict(self.errors),
+                               "baseline_median_fri": self.baseline, "factors": {}}
         for f, v in self.medians.items():
             out["factors"][f] = {
                 side: {c: {r: {"median_fri": m, "delta": m - self.baseline[c][r]} for r, m in d.items()}
@@ -87,7 +87,7 @@ def measurement_uncertainty(assessment, *, n: int = 256, seed: int = 0, prior=No
     geom = a.geometry
     graph = StageGraph()
     errors: dict[str, float] = {}
-    medians = {}
+    medians: dict[str, dict[str, dict]] = {}
     for f in factors:
         medians[f] = {}
         for side, sgn in (("minus", -1.0), ("plus", 1.0)):
