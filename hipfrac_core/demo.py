@@ -17,6 +17,7 @@ import os
 import shutil
 import tempfile
 from pathlib import Path
+from typing import TypedDict
 
 from hipfrac_core import __version__
 
@@ -25,7 +26,19 @@ __all__ = ["DEMO_SUBJECT", "DEMO_FILES", "demo_dir", "demo_patient", "make_demo_
 #: The demo subject: a 68-year-old woman, 1.60 m, 62 kg (BMI 24.2), with 25 % body fat so that her
 #: trochanteric soft tissue (about 38 mm) lies inside the 8-45 mm range the K/C correlations of Tables
 #: 4.1/4.2 are trusted on: the showcase case opens without warnings to act on.
-DEMO_SUBJECT = {"sex": "female", "height_m": 1.60, "mass_kg": 62.0, "age_years": 68.0, "seed": 20, "body_fat": 0.25}
+class DemoSubject(TypedDict):
+    """The demo subject's parameters (SI units; ``seed`` of the phantoms, ``body_fat`` a fraction)."""
+
+    sex: str
+    height_m: float
+    mass_kg: float
+    age_years: float
+    seed: int
+    body_fat: float
+
+
+DEMO_SUBJECT: DemoSubject = {"sex": "female", "height_m": 1.60, "mass_kg": 62.0, "age_years": 68.0, "seed": 20,
+                             "body_fat": 0.25}
 DEMO_FILES = ("patient.json", "hip.dcm", "whole_body.dcm")
 _FIXED_DATE = "20240101"
 

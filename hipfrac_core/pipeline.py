@@ -27,7 +27,7 @@ from hipfrac_core.body import empirical as emp
 from hipfrac_core.body.from_dxa import WholeBodyEstimate, body_from_whole_body
 from hipfrac_core.body.level import BodyLevelOptions, BodyLevelResult, run_body_level
 from hipfrac_core.body.route import BodySetup, body_setup
-from hipfrac_core.errors import CalibrationError
+from hipfrac_core.errors import AssessmentFailed, CalibrationError
 from hipfrac_core.femur.analysis import FEResult, run_femur_fe
 from hipfrac_core.femur.geometry import FemurGeometry
 from hipfrac_core.femur.mesh import FemurMesh
@@ -144,6 +144,8 @@ class LoadCase:
 def load_cases(body: BodyStage, *, nonsubject_specific: bool = True) -> dict[str, LoadCase]:
     """The FE load cases of a body level (Sections 5.4, 6.3.3): the model's, and the empirical fixed-head ones."""
     lvl = body.level
+    if lvl is None:
+        raise AssessmentFailed(f"no load cases: the body level stopped at {body.failed_step}: {body.reason}")
     out = {"subject_specific": LoadCase(
         "subject_specific", "subject-specific", float(lvl.peak_impact_force_n), float(lvl.joint_force_at_peak_n),
         "model: peak impact force (Sec. 4.3) and joint force at that instant (Sec. 4.3.3)"),

@@ -153,6 +153,12 @@ class StageGraph:
             Path(src), spacing_mm=spacing, scan_type=role, side=o.side if role == "hip" else None,
             include_identifiers=o.include_identifiers))
 
+    def _hip_image(self, case: CaseInputs) -> DXAImage:
+        hip = self.image(case, "hip")
+        if hip is None:
+            raise ValueError("the case has no hip image")
+        return hip
+
     def whole_body_estimate(self, case: CaseInputs) -> "WholeBodyEstimate | None":
         """Segments from the whole-body image (Section 4.1); None without one; falsy with a reason on failure."""
         wb = self.image(case, "whole_body")
@@ -185,9 +191,7 @@ class StageGraph:
         """The contour of the proximal femur (Section 5.1), with the case's corrections unless ``corrected=False``."""
         from hipfrac_core.pipeline import segment_stage
 
-        hip = self.image(case, "hip")
-        if hip is None:
-            raise ValueError("the case has no hip image")
+        hip = self._hip_image(case)
         corr = {k: v for k, v in case.corrections_by_kind().items() if k in FEMUR_CORRECTIONS} if corrected else {}
         return self.memo("segmentation", self._segmentation_key(case, corrected), lambda: segment_stage(
             hip, side=case.options.side, corrections=corr))
@@ -196,7 +200,7 @@ class StageGraph:
         """The FE result of one load case on the case's corrected segmentation (Sections 5.2-5.5)."""
         from hipfrac_core.pipeline import fe_stage
 
-        hip = self.image(case, "hip")
+        hip = self._hip_image(case)
         geom = self.segmentation(case)
         key = {"segmentation": self._segmentation_key(case, True), "load": {"name": load.name, **load.to_dict()},
                "fe": case.options.fe.flat(), "neck_abmd_g_cm2": case.patient.neck_abmd_g_cm2}
@@ -209,7 +213,7 @@ class StageGraph:
         """Segmentation, FE of every load case of ``body`` and the neck aBMD/T-score (:func:`~hipfrac_core.pipeline.femur_stage`)."""
         from hipfrac_core.pipeline import femur_stage
 
-        hip = self.image(case, "hip")
+        hip = self._hip_image(case)
         o = case.options
 
         def segment(_hip: DXAImage, **_: Any) -> "FemurGeometry":

@@ -205,13 +205,14 @@ def run_case(case: CaseInputs, *, out: str | os.PathLike | None = None, graph: "
             files = dict(write_report(a, folder, include_identifiers=include_identifiers, ensemble=ens, trend=trend,
                                       replace=replace))
         except BaseException:  # whatever stopped the publishing (re-raised): the visit goes with its report
-            if visit is not None and visit["new"]:
+            if visit is not None and visit["new"] and db is not None:  # a visit is filed only with a db
                 from hipfrac_core.store import Store
 
                 with Store(db) as store:
                     store.withdraw_assessment(visit["assessment_id"])
             raise
-    return CaseRun(case_hash=a.case_hash, assessment=a, ensemble=ens, files=files, out=folder, visit=visit,
+    # case.hash is a.case_hash: assess() records the case's own hash
+    return CaseRun(case_hash=case.hash, assessment=a, ensemble=ens, files=files, out=folder, visit=visit,
                    warnings=tuple(dict.fromkeys(warnings)), timing_s=timing)
 
 

@@ -204,7 +204,7 @@ def run(args) -> int:
     from hipfrac_core.patient import Patient
     from hipfrac_core.report import prepare_output_folder
 
-    corrections = ()
+    corrections: tuple[Correction, ...] = ()
     if args.head_circle:
         corrections = (Correction("head_circle", list(parse_head_circle(args.head_circle))),)
     patient = Patient(hip=args.hip, whole_body=args.whole_body, sex=args.sex, height_m=args.height,

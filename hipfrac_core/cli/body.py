@@ -70,7 +70,7 @@ def run(args) -> int:
     over = read_landmarks(args.landmarks) if args.landmarks else None
     img = load_cli_image(args.image, scan_type="whole_body", spacing_mm=args.spacing_mm, role="whole-body image")
     est = body_estimate(img, sex=args.sex, height_m=args.height, mass_kg=args.weight, landmarks=over)
-    if not est:
+    if not est or est.body is None:  # a successful estimate has its body
         return fail(f"could not estimate the body from {args.image}: {est.reason}", as_json=args.json, code=1)
     if args.out:
         atomic_write_text(args.out, json.dumps(est.body.to_dict(), indent=2) + "\n")

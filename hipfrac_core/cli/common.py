@@ -108,8 +108,9 @@ def parse_floats(text: str, n: int, option: str) -> tuple[float, ...]:
     ...
     hipfrac_core.errors.InputError: --calibration must be 2 comma-separated numbers, got 'x'
     """
-    vals = tuple(_finite(p.strip()) for p in str(text).split(","))
-    if len(vals) != n or any(v is None for v in vals):
+    parsed = [_finite(p.strip()) for p in str(text).split(",")]
+    vals = tuple(v for v in parsed if v is not None)
+    if len(parsed) != n or len(vals) != n:
         raise InputError(f"{option} must be {n} comma-separated numbers, got {text!r}")
     return vals
 
@@ -126,10 +127,11 @@ def parse_head_circle(text: str) -> tuple[float, float, float]:
     ...
     hipfrac_core.errors.InputError: --head-circle expects X,Y,R in pixels (three numbers, R > 0), got '120,88,0'
     """
-    vals = tuple(_finite(p.strip()) for p in str(text).split(","))
-    if len(vals) != 3 or any(v is None for v in vals) or vals[2] <= 0:
+    parsed = [_finite(p.strip()) for p in str(text).split(",")]
+    vals = [v for v in parsed if v is not None]
+    if len(parsed) != 3 or len(vals) != 3 or vals[2] <= 0:
         raise InputError(f"--head-circle expects X,Y,R in pixels (three numbers, R > 0), got {text!r}")
-    return vals
+    return vals[0], vals[1], vals[2]
 
 
 def stt_option_m(value_mm: float | None, option: str = "--stt") -> float | None:

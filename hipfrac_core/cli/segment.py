@@ -8,6 +8,7 @@ with ``failed_step`` and ``reason`` and the exit code is 1.
 from __future__ import annotations
 
 from hipfrac_core.cli.common import emit_json, parse_floats, parse_head_circle, positive_number
+from hipfrac_core.errors import ImageError
 
 __all__ = ["register", "run", "parse_neck_region"]
 
@@ -76,7 +77,10 @@ def run(args) -> int:
     if args.json:
         emit_json(out)
     elif geo:
-        print(f"{geo.side} hip: head ({geo.head_center_mm[0]:.1f}, {geo.head_center_mm[1]:.1f}) mm, "
+        head = geo.head_center_mm
+        if head is None:  # a successful segmentation has found the head
+            raise ImageError("the segmentation succeeded without a femoral head centre")
+        print(f"{geo.side} hip: head ({head[0]:.1f}, {head[1]:.1f}) mm, "
               f"r = {geo.head_radius_mm:.1f} mm; neck width {geo.neck_width_mm:.1f} mm; "
               f"neck-shaft angle {geo.neck_shaft_angle_deg:.1f} deg")
         for k, v in geo.roi_area_mm2().items():

@@ -431,7 +431,7 @@ def _load_raster(data: bytes, fmt: str, name: str):
         bits = int(arr.dtype.itemsize * 8)
     else:
         try:
-            pil = Image.open(io.BytesIO(data))  # reads the header only
+            pil: Image.Image = Image.open(io.BytesIO(data))  # reads the header only
             _check_pixels(pil.size[1], pil.size[0], name)
             pil.load()
         except Image.DecompressionBombError:
@@ -440,8 +440,9 @@ def _load_raster(data: bytes, fmt: str, name: str):
                              f"{MAX_SIDE_PX} pixels a side); expected a DXA image") from None
         except (UnidentifiedImageError, OSError, ValueError, SyntaxError) as e:
             raise ImageError(f"{name} is not a readable {fmt.upper()} image (truncated or corrupt): {type(e).__name__}") from None
-        if getattr(pil, "n_frames", 1) > 1:
-            raise ImageError(f"{name} has {pil.n_frames} frames; expected a single 2-D DXA image")
+        n_frames = getattr(pil, "n_frames", 1)
+        if n_frames > 1:
+            raise ImageError(f"{name} has {n_frames} frames; expected a single 2-D DXA image")
         meta = {k: str(v) for k, v in getattr(pil, "text", {}).items() if k.startswith("hipfrac.")}
         if pil.mode == "P":
             pil = pil.convert("RGBA")
