@@ -89,7 +89,7 @@ class FEOptions:
 
 def _default_prior() -> dict:
     # the ensemble package is heavy (scipy.stats, SALib): imported only for a case that asks for an ensemble
-    from hipfrac_core.ensemble.prior import FallPrior
+    from hipfrac_core.body.fall_prior import FallPrior
 
     return FallPrior.default().resolved().to_dict()
 

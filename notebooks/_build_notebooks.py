@@ -985,7 +985,7 @@ shutil.rmtree(work, ignore_errors=True)   # the synthetic images and results wer
 @notebook
 def nb_07_fall_ensemble():
     return build("07_fall_ensemble", "07 — How much does the fall matter? (fall ensembles, thesis Sections 6.6, 7.2)", [
-        "hipfrac_core.assessment", "hipfrac_core.demo", "hipfrac_core.ensemble", "hipfrac_core.ensemble.prior",
+        "hipfrac_core.assessment", "hipfrac_core.demo", "hipfrac_core.ensemble", "hipfrac_core.body.fall_prior",
     ], [
         md("""
         Notebooks 02-05 followed **one** sideways fall: the thesis's standard fall (Section 4.2 initial

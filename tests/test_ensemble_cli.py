@@ -12,10 +12,10 @@ import jsonschema
 import pytest
 
 from hipfrac_core.assessment import AssessOptions
+from hipfrac_core.body.fall_prior import DEFAULT_PRIOR_PATH
 from hipfrac_core.cli import main
 from hipfrac_core.demo import demo_dir
 from hipfrac_core.ensemble import COMPONENTS
-from hipfrac_core.ensemble.prior import DEFAULT_PRIOR_PATH
 from hipfrac_core.report import validate_report
 
 N = 16

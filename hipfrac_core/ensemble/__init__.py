@@ -6,10 +6,10 @@ share of falls with FRI > 1 and its standard error, per load case and ROI);
 neck FRI; ``measurement_uncertainty`` -> the ensemble median under measurement
 errors.  The prior is :class:`FallPrior` (``hipfrac_core/data/fall_prior_v1.json``).
 """
-from hipfrac_core.ensemble.batch_fall import BatchFallResult, BatchImpact, FallBatch, impact_batch, simulate_falls
+from hipfrac_core.body.batch_fall import BatchFallResult, BatchImpact, FallBatch, impact_batch, simulate_falls
+from hipfrac_core.body.fall_prior import COMPONENTS, Centre, FallPrior, Members
 from hipfrac_core.ensemble.case import load_fall_prior, run_case_ensemble
 from hipfrac_core.ensemble.ensemble import EnsembleContext, EnsembleResult, RoiSummary, run_ensemble
-from hipfrac_core.ensemble.prior import COMPONENTS, Centre, FallPrior, Members
 from hipfrac_core.ensemble.sensitivity import SobolIndices, rank_correlations, sobol_analysis, sobol_indices
 from hipfrac_core.ensemble.superposition import ENSEMBLE_CASES, FESuperposition
 from hipfrac_core.ensemble.uncertainty import UncertaintyResult, measurement_uncertainty

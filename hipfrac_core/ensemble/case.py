@@ -14,8 +14,8 @@ import numbers
 import numpy as np
 
 from hipfrac_core.body.fall import FallOptions
+from hipfrac_core.body.fall_prior import Centre, FallPrior
 from hipfrac_core.ensemble.ensemble import EnsembleContext, run_ensemble
-from hipfrac_core.ensemble.prior import Centre, FallPrior
 from hipfrac_core.ensemble.sensitivity import sobol_indices
 from hipfrac_core.ensemble.uncertainty import measurement_uncertainty
 from hipfrac_core.errors import InputError

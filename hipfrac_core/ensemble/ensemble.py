@@ -1,9 +1,9 @@
 """Fracture risk over an ensemble of plausible falls (issue 15).
 
 ``run_ensemble(assessment, n=1000, prior=None, seed=0, method="sobol")`` draws
-n falls from a :class:`~hipfrac_core.ensemble.prior.FallPrior` centred on the
+n falls from a :class:`~hipfrac_core.body.fall_prior.FallPrior` centred on the
 assessment's own fall, runs them through the body level in batch
-(:mod:`~hipfrac_core.ensemble.batch_fall`: fall, effective mass, K/C, peak
+(:mod:`~hipfrac_core.body.batch_fall`: fall, effective mass, K/C, peak
 impact and joint force) and the femur level by linear superposition
 (:mod:`~hipfrac_core.ensemble.superposition`), and summarises the FRI
 (Eq. 5.10) per load case and ROI.
@@ -46,8 +46,7 @@ from typing import Mapping
 import numpy as np
 from scipy.stats import qmc
 
-from hipfrac_core.body.level import BodyLevelOptions
-from hipfrac_core.ensemble.batch_fall import (
+from hipfrac_core.body.batch_fall import (
     _ARRAY_FIELDS,
     BatchFallResult,
     FallBatch,
@@ -55,7 +54,8 @@ from hipfrac_core.ensemble.batch_fall import (
     kc_from_stt,
     simulate_falls,
 )
-from hipfrac_core.ensemble.prior import Centre, FallPrior, Members
+from hipfrac_core.body.fall_prior import Centre, FallPrior, Members
+from hipfrac_core.body.level import BodyLevelOptions
 from hipfrac_core.ensemble.superposition import ENSEMBLE_CASES, FESuperposition
 from hipfrac_core.errors import InputError
 from hipfrac_core.femur.geometry import ROI_NAMES

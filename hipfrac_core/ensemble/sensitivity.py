@@ -5,7 +5,7 @@ hypercube (``SALib.sample.sobol``, scrambled, seeded) and the Sobol'/Jansen
 estimators of first-order (S1) and total (ST) indices
 (``SALib.analyze.sobol``, no second order), optionally with the
 dimensions grouped.  :func:`sobol_indices` applies it to an assessment:
-one group per prior component (:data:`~hipfrac_core.ensemble.prior.COMPONENTS`),
+one group per prior component (:data:`~hipfrac_core.body.fall_prior.COMPONENTS`),
 the output the FRI of one load case and ROI (default the subject-specific
 neck) of each member.  :func:`rank_correlations` is the cheap view: the
 Spearman correlation of every sampled dimension with the FRI over an
@@ -91,8 +91,8 @@ def sobol_analysis(func: Callable[[np.ndarray], np.ndarray], names: Sequence[str
 def sobol_indices(assessment=None, prior=None, *, n_base: int = 256, seed: int = 0, case: str = "subject_specific",
                   roi: str = "neck", context=None) -> SobolIndices:
     """Sobol' S1 and ST of one FRI (default the subject-specific neck) per prior component."""
+    from hipfrac_core.body.fall_prior import FallPrior
     from hipfrac_core.ensemble.ensemble import EnsembleContext
-    from hipfrac_core.ensemble.prior import FallPrior
 
     ctx = context or EnsembleContext(assessment)
     pr = (prior or FallPrior.default()).resolved()

@@ -71,9 +71,9 @@ def measurement_uncertainty(assessment, *, n: int = 256, seed: int = 0, prior=No
                             spacing_rel: float = SPACING_REL) -> UncertaintyResult:
     """Ensemble median FRI with each measured input at -1 and +1 of its error (module docstring)."""
     from hipfrac_core.assessment import assess
+    from hipfrac_core.body.fall_prior import FallPrior
     from hipfrac_core.body.level import BodyLevelOptions, run_body_level
     from hipfrac_core.ensemble.ensemble import EnsembleContext, run_ensemble
-    from hipfrac_core.ensemble.prior import FallPrior
     from hipfrac_core.femur.geometry import Correction
     from hipfrac_core.stages import StageGraph
 

@@ -7,11 +7,7 @@ from scipy.integrate import solve_ivp
 
 from hipfrac_core.body import _eom_generated as gen
 from hipfrac_core.body import equations as eom
-from hipfrac_core.body.fall import FallOptions
-from hipfrac_core.body.impact import impact_response
-from hipfrac_core.body.level import BodyLevelOptions, run_body_level
-from hipfrac_core.body.segments import thesis_subject
-from hipfrac_core.ensemble.batch_fall import (
+from hipfrac_core.body.batch_fall import (
     _ARRAY_FIELDS,
     FallBatch,
     impact_batch,
@@ -20,6 +16,10 @@ from hipfrac_core.ensemble.batch_fall import (
     spring_damper_state,
     vectorised_dynamics,
 )
+from hipfrac_core.body.fall import FallOptions
+from hipfrac_core.body.impact import impact_response
+from hipfrac_core.body.level import BodyLevelOptions, run_body_level
+from hipfrac_core.body.segments import thesis_subject
 from hipfrac_core.units import G
 
 

@@ -7,8 +7,8 @@ import pytest
 from scipy import stats
 
 from hipfrac_core.body.fall import FallOptions
+from hipfrac_core.body.fall_prior import COMPONENTS, Centre, FallPrior, kc_residual_sd_ln
 from hipfrac_core.body.torques import thesis_trajectory
-from hipfrac_core.ensemble.prior import COMPONENTS, Centre, FallPrior, kc_residual_sd_ln
 from hipfrac_core.errors import InputError
 
 CENTRE = Centre(fall=FallOptions(), stt_m=0.03, stt_source="whole-body DXA", sex="female")

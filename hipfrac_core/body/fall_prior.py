@@ -1,5 +1,11 @@
 """The fall prior: distributions over plausible sideways falls of one patient (issue 15).
 
+It lives in the body level because what it spreads are the body level's
+inputs (initial conditions, torques, impact angle, STT, K and C); the fall
+ensemble (:mod:`hipfrac_core.ensemble`) samples it, and a case's options
+(:class:`~hipfrac_core.options.AssessOptions`) resolve the default prior
+into the case hash without importing the ensemble.
+
 A :class:`FallPrior` is read from a versioned JSON file
 (``hipfrac_core/data/fall_prior_v1.json`` is the default) and maps points of
 the unit hypercube to ensemble members.  Every component is centred on the
@@ -122,7 +128,7 @@ class Centre:
 
 @dataclass(frozen=True)
 class Members:
-    """n ensemble members: fall inputs (:class:`~hipfrac_core.ensemble.batch_fall.FallBatch`),
+    """n ensemble members: fall inputs (:class:`~hipfrac_core.body.batch_fall.FallBatch`),
     STT (m), K and C factors, force angle (deg) and the unit-cube point each came from (n, d)."""
 
     falls: Any
@@ -281,7 +287,7 @@ class FallPrior:
 
     def members(self, u, centre: Centre) -> Members:
         """Members for unit-cube points ``u`` (n, d), d = len(self.dimensions(centre))."""
-        from hipfrac_core.ensemble.batch_fall import FallBatch
+        from hipfrac_core.body.batch_fall import FallBatch
 
         r = self.resolved()
         s = self.scale
