@@ -220,7 +220,7 @@ def _decision(args) -> tuple[str, dict | None, str | None]:
     from hipfrac_core.cli.segment import parse_neck_region
     from hipfrac_core.errors import InputError
 
-    value = {}
+    value: dict[str, list] = {}
     if args.head_circle is not None:
         value["head_circle"] = list(parse_head_circle(args.head_circle))
     if args.neck_region is not None:
@@ -274,7 +274,8 @@ def run_status(args: argparse.Namespace) -> int:
     with _store(args) as store:
         items = store.queue(status=None)
         counts = Counter(i.status for i in items)
-        by_flag, by_flag_status = Counter(), {}
+        by_flag: Counter[str] = Counter()
+        by_flag_status: dict[str, Counter[str]] = {}
         for i in items:
             for code in _raised(i):
                 by_flag[code] += 1

@@ -162,7 +162,8 @@ def parse_manifest(fh, *, base_dir: str | os.PathLike = ".") -> list[ManifestRow
         first = []
     header = [h.strip() for h in first]
     _check_header(header)
-    rows, seen = [], {}
+    rows: list[ManifestRow] = []
+    seen: dict[str, tuple[str, int]] = {}  # casefolded patient_id -> (patient_id, row)
     for values in reader:
         i = reader.line_num
         if not any(v.strip() for v in values):
@@ -259,9 +260,10 @@ def write_manifest(rows, path: str | os.PathLike, *, relative_to: str | os.PathL
         out = {k: d.get(k) for k in MANIFEST_COLUMNS}
         out["stt_mm"] = None if d.get("stt_m") is None else round(1e3 * d["stt_m"], 6)
         for k in ("hip", "whole_body"):
-            if out[k] and base is not None:
+            given = out[k]
+            if given and base is not None:
                 try:
-                    out[k] = os.path.relpath(Path(out[k]).resolve(), base)
+                    out[k] = os.path.relpath(Path(given).resolve(), base)
                 except ValueError:
                     pass
         w.writerow({k: ("" if v is None else v) for k, v in out.items()})

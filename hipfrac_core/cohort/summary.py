@@ -245,9 +245,9 @@ def write_statistics(df: pd.DataFrame, out_dir, *, roi: str = "neck", seed: int 
         t = make(df, roi, seed)
         paths[name] = atomic_write_text(safe_join(out, f"{name}.csv"), t.to_csv())
         text.append(_fmt_table(name.replace("_", " "), t))
-    for name, make in _PLOTS.items():
+    for name, plot in _PLOTS.items():
         why = not_computed.get(name) or _why_not(name, df, roi=roi)
-        png = None if why else make(df, roi)
+        png = None if why else plot(df, roi)
         if png is None:
             not_computed[name] = why or "nothing to plot"
             _drop_stale(out, name, "png")

@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
+from typing import TypedDict
 
 import numpy as np
 from scipy import optimize, stats
@@ -72,6 +73,18 @@ TABLE_6_5 = {
 GROUP_BOUNDS = {"underweight": (14.0, 18.5), "normal": (18.5, 25.0), "overweight": (25.0, 30.0),
                 "obese": (30.0, 60.0)}
 _TABLES = {"female": TABLE_6_4, "male": TABLE_6_5}
+
+
+class _SampledRow(TypedDict):
+    """A subject's sampled fields before its ID, label and seed (:class:`SyntheticSubject`'s names)."""
+
+    sex: str
+    bmi_group: str
+    age_years: float
+    height_m: float
+    mass_kg: float
+    stt_m: float
+    neck_abmd_g_cm2: float
 
 
 @dataclass(frozen=True)
@@ -147,7 +160,7 @@ def generate_subjects(n: int = 130, *, seed: int = 0, label_model: LabelModel | 
                       id_prefix: str = "S") -> list[SyntheticSubject]:
     """Draw ``n`` subjects following Tables 6.4/6.5 (deterministic for a given seed)."""
     rng = np.random.default_rng(seed)
-    rows = []
+    rows: list[_SampledRow] = []
     for (sex, g), k in group_counts(n).items():
         if k == 0:
             continue
@@ -165,9 +178,9 @@ def generate_subjects(n: int = 130, *, seed: int = 0, label_model: LabelModel | 
         bmds = np.clip(rng.normal(bmd, bmd_sd, k), 0.35, 1.6)
         ages = np.clip(rng.normal(age, age_sd, k), 18.0, 90.0)
         for i in range(k):
-            rows.append(dict(sex=sex, bmi_group=g, age_years=float(ages[i]), height_m=float(heights[i]),
-                             mass_kg=float(bmis[i] * heights[i] ** 2), stt_m=float(stts[i]) / 1e3,
-                             neck_abmd_g_cm2=float(bmds[i])))
+            rows.append(_SampledRow(sex=sex, bmi_group=g, age_years=float(ages[i]), height_m=float(heights[i]),
+                                    mass_kg=float(bmis[i] * heights[i] ** 2), stt_m=float(stts[i]) / 1e3,
+                                    neck_abmd_g_cm2=float(bmds[i])))
     order = rng.permutation(len(rows))  # interleave sexes and groups
     rows = [rows[i] for i in order]
     if label_model is not None and len(rows) >= 3:

@@ -98,7 +98,7 @@ def body_parameter_table(df: pd.DataFrame, *, sex: str) -> pd.DataFrame:
     d = add_bmi_group(df[df["sex"] == sex])
     rows = {}
     for name, sub in [*((g, d[d["bmi_group"] == g]) for g in BMI_GROUPS), ("total", d)]:
-        row = {"Number of subjects": int(len(sub))}
+        row: dict[str, int | str] = {"Number of subjects": int(len(sub))}
         for label, (col, scale, digits) in _BODY_COLS.items():
             row[label] = _mean_sd(sub[col], scale, digits) if col in sub else "n/a"
         rows[name.capitalize()] = row

@@ -32,12 +32,15 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass
 from itertools import combinations
-from typing import Mapping
+from typing import TYPE_CHECKING, Mapping, TypeVar
 
 import numpy as np
 from scipy import stats
 
 from hipfrac_core.errors import InputError
+
+if TYPE_CHECKING:
+    from _typeshed import SupportsRichComparison
 
 __all__ = ["BlandAltman", "ICC", "QuantityAgreement", "bland_altman", "icc_2_1", "quantity_agreement",
            "reviewer_tables", "MIN_TARGETS", "MEASURED_STATUSES"]
@@ -47,6 +50,9 @@ MEASURED_STATUSES = ("accepted", "corrected")
 
 #: Fewest targets (rated by every reviewer, or by both of a pair) an agreement is computed on.
 MIN_TARGETS = 3
+
+#: A target (review item id): sorted, so any keys that compare with each other.
+_Target = TypeVar("_Target", bound="SupportsRichComparison")
 
 
 @dataclass(frozen=True)
@@ -184,7 +190,7 @@ class QuantityAgreement:
                 "bland_altman": {k: v.to_dict() for k, v in self.bland_altman.items()}}
 
 
-def quantity_agreement(quantity: str, table: Mapping[object, Mapping[str, float]]) -> QuantityAgreement:
+def quantity_agreement(quantity: str, table: Mapping[_Target, Mapping[str, float]]) -> QuantityAgreement:
     """ICC(2,1) and pairwise Bland-Altman of one quantity from ``target -> {reviewer: value}``.
 
     Reviewers are sorted by name; a pair's differences are ``first - second``.

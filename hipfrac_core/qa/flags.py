@@ -424,7 +424,7 @@ def _overlay_flag(image, geometry) -> QAFlag:
         yy, xx = np.mgrid[0:rows, 0:cols]
         cx, cy = geometry.head_center_px
         disc = (xx - cx) ** 2 + (yy - cy) ** 2 <= geometry.head_radius_px ** 2
-        head_frac = float(np.count_nonzero(mask & disc) / max(np.count_nonzero(disc), 1))
+        head_frac = float(np.count_nonzero(mask & disc) / max(int(np.count_nonzero(disc)), 1))
     if not frac and not head_frac:
         return QAFlag("overlay", 0.0, 0.0, "no burned-in overlay", "no overlay pixels were filled", 0.8)
     s = max(severity(head_frac or 0.0, 0.0, 0.05), 0.2)

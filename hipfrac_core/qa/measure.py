@@ -143,9 +143,13 @@ def review_measurements(image: DXAImage | str | os.PathLike, value: Mapping[str,
     if not geo:
         raise AssessmentFailed(f"the segmentation failed at {geo.failed_step} with corrections "
                                f"{sorted(corr) or 'none'}: {geo.reason}")
-    x_mm, y_mm = geo.head_center_mm
+    head, radius, width = geo.head_center_mm, geo.head_radius_mm, geo.neck_width_mm
+    if head is None or radius is None or width is None or geo.neck_shaft_angle_deg is None:
+        raise AssessmentFailed("the segmentation succeeded without a femoral head circle, neck width or "
+                               "neck-shaft angle")
+    x_mm, y_mm = head
     out = {"head_center_x_mm": float(x_mm), "head_center_y_mm": float(y_mm),
-           "head_radius_mm": float(geo.head_radius_mm), "neck_width_mm": float(geo.neck_width_mm),
+           "head_radius_mm": float(radius), "neck_width_mm": float(width),
            "neck_shaft_angle_deg": float(geo.neck_shaft_angle_deg)}
     try:
         fe = fe_stage(image, geo, REFERENCE_LOAD, neck_abmd_g_cm2=neck_abmd_g_cm2)

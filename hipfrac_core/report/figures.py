@@ -213,12 +213,13 @@ def ensemble_png(record: dict) -> bytes | None:
     if not cases:
         return None
     plt = _plt()
+    from matplotlib.artist import Artist
     from matplotlib.lines import Line2D
     from matplotlib.patches import Patch
 
     fig, ax = plt.subplots(figsize=(6.4, 2.9))
     w = 0.8 / len(cases)
-    handles = []
+    handles: list[Artist] = []
     for i, c in enumerate(cases):
         col = ENSEMBLE_CASE_COLOURS.get(c, "tab:gray")
         stats, pos, single = [], [], []
@@ -265,6 +266,7 @@ def trend_png(record: dict) -> bytes | None:
         return None
     plt = _plt()
     dates = [v.get("visit_date") for v in visits]
+    x: list[dt.date] | list[int]
     if all(dates):
         x = [dt.date.fromisoformat(d[:10]) for d in dates]
         xlabel = "visit date"

@@ -408,7 +408,7 @@ def publish_folder(out_dir, files: Mapping[str, bytes], *, recognise: Recognise,
     except BaseException:  # any interruption: remove only our own staged files, then re-raise it unchanged
         # before the swap the staging folder holds our staged files (also after a swap back); after
         # the swap, the earlier set -- under the staging name, or a second one in the rename fallback
-        for leftover in {staging, old} - {None}:
+        for leftover in {staging} if old is None else {staging, old}:
             _remove_ours(leftover, owned)
         raise
     if old is not None:
