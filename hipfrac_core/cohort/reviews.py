@@ -16,18 +16,16 @@ of the hip file's bytes) and turns it into a :class:`ReviewDecision`:
     the patient is not assessed; :meth:`ReviewDecision.rejection_reason`
     says who rejected it, when, and why.
 
-The decision is part of the row's case inputs (:func:`with_decision`): the
-corrections through the ``corrections`` part that :func:`assess` hashes
-too, and the status (accepted, corrected or rejected) through a
-``qa_review`` part of the row's inputs only.  So a re-run after new reviews
-re-runs exactly the patients whose decision changed, and
-:func:`explain_row_difference` says why ("head-circle correction changed").
-"Open" and "no review" are the same case -- the automatic segmentation, not
-yet reviewed -- so queuing a cohort's scans re-runs nobody.
-
-A row's case hash therefore differs from its assessment's own case hash
-only by that status part; :func:`assessment_inputs` removes it (what
-``assess`` records, and what the store's history is keyed by).
+The decision is part of the row's identity (:class:`RowCase`): the
+corrections through the row's :class:`~hipfrac_core.case.CaseInputs`
+(:func:`reviewed_case`: the case ``assess`` computes and hashes), and the
+status (accepted, corrected or rejected) through a ``qa_review`` part beside
+the case's inputs.  So a re-run after new reviews re-runs exactly the
+patients whose decision changed, and :func:`explain_row_difference` says why
+("head-circle correction changed").  "Open" and "no review" are the same
+case -- the automatic segmentation, not yet reviewed -- so queuing a
+cohort's scans re-runs nobody, and an unreviewed row's hash is its case's
+own hash.
 """
 from __future__ import annotations
 
@@ -36,15 +34,18 @@ import math
 import numbers
 import os
 from dataclasses import dataclass
-from typing import Any, Mapping
+from functools import cached_property
+from typing import TYPE_CHECKING, Any, Mapping
 
-from hipfrac_core.case import explain_difference
+from hipfrac_core.case import case_hash, explain_difference
 from hipfrac_core.errors import StoreError
 from hipfrac_core.femur.geometry import Correction
-from hipfrac_core.io_utils import to_jsonable
 
-__all__ = ["ReviewDecision", "open_store", "row_decision", "with_decision", "assessment_inputs",
-           "explain_row_difference", "record_in_history", "REVIEW_PART"]
+if TYPE_CHECKING:
+    from hipfrac_core.case import CaseInputs
+
+__all__ = ["ReviewDecision", "RowCase", "open_store", "row_decision", "reviewed_case", "explain_row_difference",
+           "record_in_history", "REVIEW_PART"]
 
 #: Key of the row's case inputs that holds the review status (absent: automatic segmentation, not reviewed).
 REVIEW_PART = "qa_review"
@@ -176,28 +177,61 @@ def row_decision(store, patient_id: str, hip_sha256: str) -> ReviewDecision | No
     return None if item is None else ReviewDecision.from_item(item)
 
 
-def with_decision(inputs: Mapping[str, Any], decision: ReviewDecision | None) -> dict:
-    """A row's case inputs (automatic segmentation) with the review decision in them.
+def reviewed_case(case: "CaseInputs", decision: ReviewDecision | None) -> "CaseInputs":
+    """The case a row is assessed as: ``case`` (the automatic segmentation) with the decision's corrections.
 
-    The corrections replace the ``corrections`` part exactly as
-    :func:`hipfrac_core.assessment.patient_case_inputs` writes it (so the
-    assessment's own case hash is :func:`assessment_inputs` of the result);
-    the status goes into :data:`REVIEW_PART`.  A rejected scan keeps no
-    corrections (it is not assessed).
+    A rejected, accepted or open review keeps ``case`` as it is (a rejected
+    scan is not assessed).
+
+    Raises
+    ------
+    StoreError
+        A ``corrected`` review whose value cannot be used (:meth:`ReviewDecision.corrections`).
     """
-    out = dict(inputs)
-    if decision is None:
-        return out
-    out["corrections"] = to_jsonable([{"kind": c.kind, "value": c.value} for c in decision.corrections()])
-    part = decision.case_part()
-    if part is not None:
-        out[REVIEW_PART] = part
-    return out
+    corrections = decision.corrections() if decision is not None else ()
+    # only a corrected review makes a new case: its image files are hashed again, the others' are not
+    return case.replace(corrections=corrections) if corrections != case.corrections else case
 
 
-def assessment_inputs(inputs: Mapping[str, Any]) -> dict:
-    """A row's case inputs without the review status: the inputs :func:`assess` hashes itself."""
-    return {k: v for k, v in inputs.items() if k != REVIEW_PART}
+@dataclass(frozen=True)
+class RowCase:
+    """What names a cohort row: its case's inputs and hash, and the review decision in force on its hip scan.
+
+    ``case_inputs`` and ``case_hash`` are a case's own
+    (:attr:`CaseInputs.inputs <hipfrac_core.case.CaseInputs.inputs>` and
+    :attr:`~hipfrac_core.case.CaseInputs.hash`: what ``assess`` records), or
+    those an assessment record carries when it computed another case than
+    planned (an image replaced while it ran).  :attr:`inputs` adds the
+    review status (:data:`REVIEW_PART`) and :attr:`hash` names the whole;
+    without a decided review both are the case's own.
+
+    >>> row = RowCase({"patient": {"mass_kg": 60.0}}, "ab" * 32)
+    >>> row.hash == row.case_hash, row.inputs == row.case_inputs
+    (True, True)
+    >>> rejected = RowCase(row.case_inputs, row.case_hash, ReviewDecision(item=1, status="rejected", version=2))
+    >>> rejected.inputs[REVIEW_PART], rejected.hash != row.hash
+    ({'status': 'rejected'}, True)
+    """
+
+    case_inputs: Mapping[str, Any]
+    case_hash: str
+    decision: ReviewDecision | None = None
+
+    @classmethod
+    def of(cls, case: "CaseInputs", decision: ReviewDecision | None = None) -> "RowCase":
+        """The row of ``case`` (already :func:`reviewed_case`) under ``decision``."""
+        return cls(case.inputs, case.hash, decision)
+
+    @cached_property
+    def inputs(self) -> dict:
+        """The row's inputs: the case's, plus the review status when a review decided the scan."""
+        part = self.decision.case_part() if self.decision is not None else None
+        return dict(self.case_inputs) if part is None else {**self.case_inputs, REVIEW_PART: part}
+
+    @cached_property
+    def hash(self) -> str:
+        """The row's hash: the case's own unless a review status is part of the row."""
+        return self.case_hash if REVIEW_PART not in self.inputs else case_hash(self.inputs)
 
 
 def _status_word(part: Any) -> str:

@@ -11,11 +11,12 @@ Design
 * Results come back to the client (the only writer), which writes
   ``patients/<patient_id>.json`` atomically as each patient finishes, so a
   run killed at any moment leaves only complete per-patient files.
-* Resume by content: before dispatch the client computes each row's case
-  inputs and hash (:func:`hipfrac_core.cohort.worker.row_case_inputs`: the
-  image files' SHA-256, the patient parameters, the options -- no image is
-  decoded).  A patient is skipped only when its JSON holds a result with
-  the *same* case hash and ``status == "ok"`` (or ``"error"``, unless
+* Resume by content: before dispatch the client builds each row's
+  :class:`~hipfrac_core.case.CaseInputs`
+  (:func:`~hipfrac_core.cohort.worker.row_case`: the image files' SHA-256,
+  the patient parameters, the options, a review's corrections -- no image
+  is decoded) and takes its inputs and hash.  A patient is skipped only
+  when its JSON holds a result with the *same* case hash and ``status == "ok"`` (or ``"error"``, unless
   ``retry_failed``).  A changed manifest row or a replaced image re-runs
   the patient, and the progress output says why ("P007: re-run: hip image
   changed").  A row whose inputs cannot be read (a missing image) is
@@ -23,12 +24,17 @@ Design
   (``results.csv`` or ``.parquet``) is rebuilt from the per-patient files
   at the end of every run, in manifest order, with each patient's
   ``case_hash``.
-* Engines: ``workers=0`` runs in-process (no Dask, for debugging and as the
-  1-worker baseline); ``workers=N`` starts a ``LocalCluster`` of N
-  single-threaded workers (processes by default); ``scheduler="tcp://..."``
-  connects to an existing Dask scheduler (a hospital cluster), whose workers
-  and the client must both see the image paths.  A worker that dies takes
-  only its patient down (recorded as an error).
+* Engines (:mod:`hipfrac_core.parallel`, the one executor): ``workers=0``
+  runs in-process (no Dask, for debugging and as the 1-worker baseline);
+  ``workers=N`` starts a ``LocalCluster`` of N single-threaded workers
+  (processes by default) when the first patient is dispatched;
+  ``scheduler="tcp://..."`` connects to an existing Dask scheduler (a
+  hospital cluster), whose workers and the client must both see the image
+  paths.  A worker that dies takes only its patient down (recorded with
+  ``error_kind = "worker"``).
+* Settings: how and where a run goes (engine, table format, retries,
+  progress, paths) are one frozen :class:`CohortConfig`; ``run_cohort``
+  also takes each of its settings as a keyword (``workers=2``, ``fmt=...``).
 * Segmentation reviews (``store=``, ``hipfrac cohort --db``): the client
   looks up each row's newest review in the case store before dispatch
   (:mod:`hipfrac_core.cohort.reviews`).  A corrected scan is assessed with
@@ -54,28 +60,30 @@ Design
 """
 from __future__ import annotations
 
+import dataclasses
 import functools
 import json
 import os
-import socket
 import sys
 import time
 import traceback
 import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Iterable, Mapping
+from typing import Any, Callable, Iterable, Mapping
 
 import pandas as pd
 
-from hipfrac_core.case import case_hash
+from hipfrac_core.case import CaseInputs, case_hash
 from hipfrac_core.cohort import reviews
 from hipfrac_core.cohort.manifest import ManifestRow
+from hipfrac_core.cohort.worker import row_case
 from hipfrac_core.errors import HipfracError, InputError
 from hipfrac_core.io_utils import atomic_write_bytes, atomic_write_text, safe_join
+from hipfrac_core.parallel import Engine, Executor, TaskResult
 
-__all__ = ["CohortRun", "run_cohort", "safe_call", "load_results", "patient_json_path", "manifest_case_inputs",
-           "FORMATS"]
+__all__ = ["CohortConfig", "CohortRun", "run_cohort", "safe_call", "load_results", "patient_json_path",
+           "manifest_case_inputs", "FORMATS"]
 
 FORMATS = ("csv", "parquet")
 #: Exceptions that mean "this patient's input cannot be used" (anything else is a bug and is labelled so).
@@ -293,6 +301,75 @@ def _check_format(fmt: str) -> None:
                                  "(pip install pyarrow); use --format csv") from None
 
 
+#: ``run_cohort`` keywords that are :class:`~hipfrac_core.parallel.Engine` fields (under another name for one).
+_ENGINE_KEYWORDS = {"workers": "workers", "scheduler": "scheduler", "processes": "processes",
+                    "scheduler_timeout_s": "timeout_s"}
+
+
+@dataclass(frozen=True)
+class CohortConfig:
+    """How and where a cohort run goes; what it computes (``func``, ``options``, ``store``) is not here.
+
+    Parameters
+    ----------
+    engine : Engine
+        Where the patients run (:class:`hipfrac_core.parallel.Engine`:
+        ``workers``, ``scheduler``, ``processes``, ``timeout_s``).
+    fmt : {"csv", "parquet"}
+        Format of the results table.
+    retry_failed : bool
+        Re-run patients whose earlier run (with the same inputs) failed.
+    progress : bool
+        A progress bar and one line per failure on stderr.
+    manifest_dir : path, optional
+        The manifest's folder: the per-patient JSON, the results table and
+        the failure lines give image paths relative to it (default: the
+        images' common folder).  A file name can hold a patient's name.
+    include_paths : bool
+        Store the absolute image paths instead (opt-in).
+
+    Raises
+    ------
+    InputError
+        An unknown ``fmt`` (or parquet without a parquet library).
+
+    >>> CohortConfig().with_settings(workers=0, fmt="parquet").engine.label
+    'in-process'
+    """
+
+    engine: Engine = field(default_factory=Engine)
+    fmt: str = "csv"
+    retry_failed: bool = False
+    progress: bool = True
+    manifest_dir: str | os.PathLike | None = None
+    include_paths: bool = False
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.engine, Engine):
+            raise TypeError(f"engine must be a hipfrac_core.parallel.Engine, got {type(self.engine).__name__}")
+        _check_format(self.fmt)
+
+    def with_settings(self, **settings: Any) -> "CohortConfig":
+        """This configuration with some settings changed, by ``run_cohort``'s keyword names.
+
+        ``workers``, ``scheduler``, ``processes`` and ``scheduler_timeout_s``
+        change the engine; ``fmt``, ``retry_failed``, ``progress``,
+        ``manifest_dir`` and ``include_paths`` the fields of that name.
+
+        Raises
+        ------
+        TypeError
+            A name that is none of these.
+        """
+        engine = {_ENGINE_KEYWORDS[k]: settings.pop(k) for k in list(settings) if k in _ENGINE_KEYWORDS}
+        own = {f.name for f in dataclasses.fields(self)} - {"engine"}
+        unknown = sorted(set(settings) - own)
+        if unknown:
+            raise TypeError(f"run_cohort() got an unexpected keyword argument {unknown[0]!r}")
+        new_engine = dataclasses.replace(self.engine, **engine) if engine else self.engine
+        return dataclasses.replace(self, engine=new_engine, **settings)
+
+
 @dataclass(frozen=True)
 class _Plan:
     """What the client decided for one row before dispatch."""
@@ -301,55 +378,69 @@ class _Plan:
     # "skip", "run", "refuse" (inputs unreadable: recorded as a failure, not dispatched) or "reject" (a reviewer
     # rejected the segmentation: recorded, not dispatched)
     action: str
-    case_hash: str | None = None
-    case_inputs: dict | None = None
+    case: reviews.RowCase | None = None
     reason: str | None = None  # why a row with an earlier result runs again
     error: BaseException | None = None
     decision: reviews.ReviewDecision | None = None
     corrections: tuple = ()  # the corrected review's, for the per-patient function
 
 
-def _plan_row(row: ManifestRow, out: Path, case_inputs: Callable[[ManifestRow], dict],
-              skip_status: set[str], stored_manifest: dict, store=None) -> _Plan:
+def _identify(row: ManifestRow, identity: Callable[[ManifestRow], Any]) -> CaseInputs | reviews.RowCase:
+    """``identity(row)`` with its image files hashed now: the automatic case, or a custom function's row.
+
+    ``identity`` gives a ``CaseInputs`` (the default per-patient function)
+    or the plain dict of a custom function's ``case_inputs``.  Raises what
+    reading the row's inputs raises.
+    """
+    found = identity(row)
+    if isinstance(found, CaseInputs):
+        found.inputs  # noqa: B018 -- hashed here, so an unreadable file is this row's refusal, not a later crash
+        return found
+    return reviews.RowCase(found, case_hash(found))  # a custom function: no case to review
+
+
+def _plan_row(row: ManifestRow, out: Path, identity: Callable[[ManifestRow], Any], skip_status: set[str],
+              stored_manifest: dict, store=None) -> _Plan:
     prev = _read_previous(patient_json_path(out, row.patient_id))
     try:
-        inputs = case_inputs(row)
+        found = _identify(row, identity)
     except _REFUSALS as e:
         # The same unreadable inputs as last time (same row, still failing): keep that failure, as for any failure.
         if ("error" in skip_status and prev is not None and prev.get("status") == "error"
                 and prev.get("case_hash") is None and prev.get("manifest") == stored_manifest):
             return _Plan(row, "skip")
         return _Plan(row, "refuse", error=e)
-    decision, corrections = None, ()
-    if store is not None:
+    decision: reviews.ReviewDecision | None = None
+    corrections: tuple = ()
+    if isinstance(found, reviews.RowCase):
+        case = found
+    else:
         try:  # a review the run cannot use (a malformed correction) is refused afresh each run: it may be fixed
-            decision = reviews.row_decision(store, row.patient_id, inputs["images"]["hip"]["sha256"])
-            corrections = decision.corrections() if decision is not None else ()
+            if store is not None:
+                decision = reviews.row_decision(store, row.patient_id, found.inputs["images"]["hip"]["sha256"])
+            reviewed = reviews.reviewed_case(found, decision)
         except _REFUSALS as e:
             return _Plan(row, "refuse", error=e, decision=decision)
-        inputs = reviews.with_decision(inputs, decision)
+        case, corrections = reviews.RowCase.of(reviewed, decision), reviewed.corrections
     action = "reject" if decision is not None and decision.rejected else "run"
-    plan = functools.partial(_Plan, row, case_inputs=inputs, decision=decision, corrections=corrections)
-    chash = case_hash(inputs)
+    plan = functools.partial(_Plan, row, case=case, decision=decision, corrections=corrections)
     if prev is None:
-        return plan(action, chash)
-    if prev.get("case_hash") == chash:
-        return plan("skip" if prev.get("status") in skip_status else action, chash)
+        return plan(action)
+    if prev.get("case_hash") == case.hash:
+        return plan("skip" if prev.get("status") in skip_status else action)
     if prev.get("case_inputs"):
-        reason = reviews.explain_row_difference(prev["case_inputs"], inputs)
+        reason = reviews.explain_row_difference(prev["case_inputs"], case.inputs)
     elif prev.get("status") == "error" and "case_hash" in prev:
         reason = "its inputs could not be read last time"
     else:
         reason = "the earlier result has no case hash (written by an older hipfrac)"
-    return plan(action, chash, reason=reason)
+    return plan(action, reason=reason)
 
 
-def run_cohort(rows: list[ManifestRow], out_dir, *, func: Callable[[ManifestRow], dict] | None = None,
-               options=None, case_inputs: Callable[[ManifestRow], dict] | None = None,
-               workers: int = 2, scheduler: str | None = None, processes: bool = True,
-               fmt: str = "csv", retry_failed: bool = False, progress: bool = True,
-               on_result: Callable[[dict], None] | None = None, manifest_dir=None,
-               include_paths: bool = False, scheduler_timeout_s: float = 20.0, store=None) -> CohortRun:
+def run_cohort(rows: list[ManifestRow], out_dir: str | os.PathLike, config: CohortConfig | None = None, *,
+               func: Callable[[ManifestRow], dict] | None = None, options=None,
+               case_inputs: Callable[[ManifestRow], dict] | None = None, store=None,
+               on_result: Callable[[dict], None] | None = None, **settings: Any) -> CohortRun:
     """Run ``func`` over ``rows``, writing per-patient JSON and the results table under ``out_dir``.
 
     Parameters
@@ -357,6 +448,9 @@ def run_cohort(rows: list[ManifestRow], out_dir, *, func: Callable[[ManifestRow]
     rows : list of ManifestRow
     out_dir : path
         Created if needed; ``patients/`` and ``results.<fmt>`` go inside.
+    config : CohortConfig, optional
+        Engine, table format, retries, progress and paths (default
+        :class:`CohortConfig`'s defaults: 2 worker processes, CSV).
     func : callable, optional
         Per-patient function; default
         :func:`hipfrac_core.cohort.worker.assess_manifest_row` with ``options``.
@@ -365,99 +459,54 @@ def run_cohort(rows: list[ManifestRow], out_dir, *, func: Callable[[ManifestRow]
         Options of the default ``func`` (and of its case inputs); a custom
         ``func`` carries its own.
     case_inputs : callable, optional
-        ``case_inputs(row) -> dict``: what names a row's case (resume
-        compares its hash).  Default: the row's
-        :func:`~hipfrac_core.cohort.worker.row_case_inputs` with ``options``
-        for the default ``func``, :func:`manifest_case_inputs` for a custom
-        one.  It runs in the client, so it must be cheap (hash files, do not
-        decode them).
-    workers : int
-        0 = in-process sequential; N >= 1 = LocalCluster with N workers.
-    scheduler : str, optional
-        Address of an existing Dask scheduler (overrides ``workers``).
-    processes : bool
-        LocalCluster workers as processes (True) or threads (False).
-    retry_failed : bool
-        Re-run patients whose earlier run (with the same inputs) failed.
-    on_result : callable, optional
-        Called in the client with each new result dict, after it is written.
-    manifest_dir : path, optional
-        The manifest's folder: the per-patient JSON, the results table and
-        the failure lines give image paths relative to it (default: the
-        images' common folder).  A file name can hold a patient's name.
-    include_paths : bool
-        Store the absolute image paths instead (opt-in).
-    scheduler_timeout_s : float
-        How long to try to reach ``scheduler``.
+        ``case_inputs(row) -> dict``: what names a row of a custom ``func``
+        (resume compares its hash); default :func:`manifest_case_inputs`.
+        It runs in the client, so it must be cheap (hash files, do not
+        decode them).  The default ``func``'s rows are named by their
+        :func:`~hipfrac_core.cohort.worker.row_case`.
     store : hipfrac_core.store.Store, optional
         The case store whose segmentation reviews decide each row (see
         module doc; only with the default ``func``).  The client is its
         only user; the caller opens and closes it.
+    on_result : callable, optional
+        Called in the client with each new result dict, after it is written.
+    **settings
+        Any :meth:`CohortConfig.with_settings` keyword, overriding
+        ``config``: ``workers`` (0 = in-process, N = LocalCluster of N),
+        ``scheduler`` (an existing Dask scheduler's address; overrides
+        ``workers``), ``processes``, ``scheduler_timeout_s``, ``fmt``,
+        ``retry_failed``, ``progress``, ``manifest_dir``, ``include_paths``.
 
     Raises
     ------
     InputError
         A bad ``fmt`` or ``workers``.
+    TypeError
+        An unknown setting, or ``options``/``store`` with a custom ``func``.
     OSError
         ``out_dir`` cannot be written, or the scheduler cannot be reached
         (``ConnectionError``, checked before anything is created).
     """
-    _check_format(fmt)
-    if scheduler is None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 0):
-        raise InputError(f"workers must be an integer >= 0 (0 = in-process), got {workers!r}")
+    cfg = (config if config is not None else CohortConfig()).with_settings(**settings)
     from hipfrac_core.cohort import worker
 
+    base = Path(cfg.manifest_dir) if cfg.manifest_dir is not None else default_manifest_dir(rows)
+    identity: Callable[[ManifestRow], Any]
     if func is None:
-        func = functools.partial(worker.assess_manifest_row, options=options, include_paths=include_paths)
-        if case_inputs is None:
-            case_inputs = functools.partial(worker.row_case_inputs, options=options)
+        if case_inputs is not None:
+            raise TypeError("case_inputs= names the rows of a custom func; the default one's are its row_case")
+        func = functools.partial(worker.assess_manifest_row, options=options, include_paths=cfg.include_paths)
+        identity = functools.partial(row_case, options=options)
     elif options is not None:
         raise TypeError("options= configures the default per-patient function; a custom func carries its own")
     elif store is not None:
         raise TypeError("store= gives the default per-patient function its review corrections; a custom func "
                         "cannot take them")
-    base = Path(manifest_dir) if manifest_dir is not None else default_manifest_dir(rows)
-    if case_inputs is None:
-        case_inputs = functools.partial(manifest_case_inputs, base_dir=base)
-    out = Path(out_dir)
-    # An unreachable scheduler is a refusal: found before anything is created, so the folder stays as it was.
-    client = _connect_scheduler(scheduler, scheduler_timeout_s) if scheduler is not None else None
-    try:
-        return _run(rows, out, func, case_inputs, client=client, workers=workers, scheduler=scheduler,
-                    processes=processes, fmt=fmt, retry_failed=retry_failed, progress=progress,
-                    on_result=on_result, base=base, include_paths=include_paths, store=store)
-    finally:
-        if client is not None:
-            client.close()
-
-
-def _connect_scheduler(address: str, timeout_s: float):
-    """A Dask client of the scheduler at ``address``; ``ConnectionError`` (one line) when it cannot be reached."""
-    from urllib.parse import urlsplit
-
-    if not isinstance(address, str) or "://" not in address:
-        raise InputError(f"--scheduler must be an address like tcp://HOST:PORT, got {address!r}")
-    u = urlsplit(address)
-    if u.scheme == "tcp":
-        try:
-            host, port = u.hostname, u.port
-        except ValueError:
-            host = port = None
-        if not host or port is None:
-            raise InputError(f"--scheduler must be an address like tcp://HOST:PORT, got {address!r}")
-        try:  # a refused connection is known at once; Dask itself would retry until its timeout
-            socket.create_connection((host, port), timeout=min(timeout_s, 10.0)).close()
-        except OSError as e:
-            why = e.strerror or str(e) or type(e).__name__
-            raise ConnectionError(f"cannot reach the Dask scheduler at {address} ({why}); check that it runs and "
-                                  "that the address is right") from None
-    from dask.distributed import Client
-
-    try:
-        return Client(address, timeout=f"{timeout_s}s")
-    except (OSError, TimeoutError) as e:
-        raise ConnectionError(f"cannot reach the Dask scheduler at {address} ({str(e).splitlines()[0] if str(e) else type(e).__name__}); "
-                              "check that it runs and that the address is right") from None
+    else:
+        identity = case_inputs if case_inputs is not None else functools.partial(manifest_case_inputs, base_dir=base)
+    # An unreachable scheduler is a refusal: found on entering, before anything is created.
+    with Executor(cfg.engine) as executor:
+        return _run(rows, Path(out_dir), func, identity, executor, cfg, base=base, on_result=on_result, store=store)
 
 
 def _rejected_result(row: ManifestRow, decision: reviews.ReviewDecision, *, run_token: str) -> dict:
@@ -467,38 +516,48 @@ def _rejected_result(row: ManifestRow, decision: reviews.ReviewDecision, *, run_
             "run_token": run_token, "manifest": row.to_dict()}
 
 
-def _computed_case(plan: _Plan, rec) -> tuple[str | None, dict | None]:
-    """The row's case hash and inputs of what was computed, or (None, None) when it is the planned case.
+def _failed_task(row: ManifestRow, res: TaskResult, *, run_token: str) -> dict:
+    """The result of a patient whose task did not come back (``safe_call`` itself never raises)."""
+    assert res.error is not None  # a task that did not come back has its error
+    if res.lost:  # the worker died or the task was lost: an infrastructure failure, not this patient's input
+        out = _error_result(row, res.error, run_token=run_token, elapsed_s=None, tb=None)
+        out["error_kind"] = "worker"
+        return out
+    tb = "".join(traceback.format_exception(res.error))
+    out = _error_result(row, res.error, run_token=run_token, elapsed_s=None, tb=tb)
+    out["error_kind"] = "bug"  # safe_call records every error of the function: this one is outside it
+    return out
 
-    ``assess`` hashes its own inputs, which are the row's without the review
-    status (:func:`~hipfrac_core.cohort.reviews.assessment_inputs`).
+
+def _computed_case(plan: _Plan, rec: Any) -> tuple[str | None, Mapping | None]:
+    """The row's hash and inputs of what was computed, or (None, None) when it is the planned case.
+
+    ``assess`` records its case's own hash and inputs
+    (:attr:`RowCase.case_hash <hipfrac_core.cohort.reviews.RowCase>`); they
+    differ from the plan's when an image was replaced while the patient ran.
     """
     ran = rec.get("case_hash") if isinstance(rec, dict) else None
-    if ran is None or plan.case_inputs is None:
-        return None, None
-    planned = plan.case_hash
-    if reviews.REVIEW_PART in plan.case_inputs:
-        planned = case_hash(reviews.assessment_inputs(plan.case_inputs))
-    if ran == planned:
+    if ran is None or plan.case is None or ran == plan.case.case_hash:
         return None, None
     inputs = rec.get("case_inputs")
-    if isinstance(inputs, dict) and reviews.REVIEW_PART in plan.case_inputs:
-        inputs = {**inputs, reviews.REVIEW_PART: plan.case_inputs[reviews.REVIEW_PART]}
-        return case_hash(inputs), inputs
-    return ran, inputs
+    if not isinstance(inputs, dict):
+        return ran, inputs
+    computed = reviews.RowCase(inputs, ran, plan.decision)
+    return computed.hash, computed.inputs
 
 
-def _run(rows, out: Path, func, case_inputs, *, client, workers, scheduler, processes, fmt, retry_failed, progress,
-         on_result, base, include_paths, store) -> CohortRun:
+def _run(rows: list[ManifestRow], out: Path, func: Callable[..., dict],
+         identity: Callable[[ManifestRow], Any], executor: Executor, cfg: CohortConfig, *, base: Path,
+         on_result: Callable[[dict], None] | None, store) -> CohortRun:
     (out / "patients").mkdir(parents=True, exist_ok=True)
     # stored: relative paths unless include_paths; shown on stderr: always relative (logs outlive the run)
     shown = {r.patient_id: _path_replacer(r, base) for r in rows}
-    fixers = {r.patient_id: (lambda o: o) if include_paths else shown[r.patient_id] for r in rows}
+    fixers = {r.patient_id: (lambda o: o) if cfg.include_paths else shown[r.patient_id] for r in rows}
     # a recorded rejection stands until the review changes (it is a decision, not a failure to retry)
-    skip_status = {"ok", "rejected"} if retry_failed else {"ok", "error", "rejected"}
+    skip_status = {"ok", "rejected"} if cfg.retry_failed else {"ok", "error", "rejected"}
     token = uuid.uuid4().hex[:12]
     t0 = time.perf_counter()  # the client's hashing is part of the run's cost, so it is inside the timing
-    plans = [_plan_row(r, out, case_inputs, skip_status, fixers[r.patient_id](r.to_dict()), store) for r in rows]
+    plans = [_plan_row(r, out, identity, skip_status, fixers[r.patient_id](r.to_dict()), store) for r in rows]
     todo = [p for p in plans if p.action == "run"]
     refused = [p for p in plans if p.action == "refuse"]
     rejected = [p for p in plans if p.action == "reject"]
@@ -507,7 +566,8 @@ def _run(rows, out: Path, func, case_inputs, *, client, workers, scheduler, proc
     reruns = {p.row.patient_id: p.reason for p in plans if p.action in ("run", "reject") and p.reason}
     from tqdm import tqdm
 
-    bar = tqdm(total=n_run + len(rejected), file=sys.stderr, disable=not progress, unit="patient", desc="cohort")
+    bar = tqdm(total=n_run + len(rejected), file=sys.stderr, disable=not cfg.progress, unit="patient",
+               desc="cohort")
     for pid, why in reruns.items():
         bar.write(f"{pid}: re-run: {why}", file=sys.stderr)
 
@@ -520,8 +580,10 @@ def _run(rows, out: Path, func, case_inputs, *, client, workers, scheduler, proc
             res.update(case_hash=ran, case_inputs=ran_inputs)
             bar.write(f"{res['patient_id']}: its inputs changed while it ran; the result is for the inputs "
                       "it read", file=sys.stderr)
-        else:
-            res.update(case_hash=plan.case_hash, case_inputs=plan.case_inputs)
+        elif plan.case is not None:
+            res.update(case_hash=plan.case.hash, case_inputs=plan.case.inputs)
+        else:  # refused before its inputs could be read
+            res.update(case_hash=None, case_inputs=None)
         if store is not None:
             qa = plan.decision.to_dict() if plan.decision is not None else None
             res["qa_review"] = qa
@@ -543,66 +605,30 @@ def _run(rows, out: Path, func, case_inputs, *, client, workers, scheduler, proc
             bar.write(f"patient {res['patient_id']}: {what}: {shown[res['patient_id']](res['error'])}",
                       file=sys.stderr)
 
-    engine = "in-process"
+    engine = "in-process"  # what ran: a run with nothing to dispatch starts no cluster
     try:
         for p in refused:
+            assert p.error is not None  # a refusal carries its error, a rejection its decision
             done(_error_result(p.row, p.error, run_token=token, elapsed_s=0.0, tb=None))
         for p in rejected:
+            assert p.decision is not None
             done(_rejected_result(p.row, p.decision, run_token=token))
-        rows_todo = [p.row for p in todo]
         # a corrected review's corrections travel with its row's function (the store stays in the client)
-        funcs = [functools.partial(func, corrections=p.corrections) if p.corrections else func for p in todo]
-        if rows_todo and scheduler is None and workers == 0:
-            for f, r in zip(funcs, rows_todo):
-                done(safe_call(f, r, token))
-        elif rows_todo:
-            engine = _run_dask(rows_todo, funcs, token, done, workers=workers, client=client, scheduler=scheduler,
-                               processes=processes)
+        tasks = [(p.row.patient_id, functools.partial(
+            safe_call, functools.partial(func, corrections=p.corrections) if p.corrections else func, p.row, token))
+            for p in todo]
+        if tasks:
+            engine = executor.label
+        for res in executor.run(tasks):
+            done(res.value if res.ok else _failed_task(by_id[res.key].row, res, run_token=token))
     finally:
         bar.close()
         elapsed = time.perf_counter() - t0
         df = load_results(out, rows)
-        table_path = _write_table(df, out, fmt)
+        table_path = _write_table(df, out, cfg.fmt)
     n_ok = int((df["status"] == "ok").sum()) if len(df) else 0
     n_failed = int((df["status"] == "error").sum()) if len(df) else 0
     n_rejected = int((df["status"] == "rejected").sum()) if len(df) else 0
     n_skipped = len(rows) - n_run - len(rejected)
     return CohortRun(out, table_path, len(rows), n_ok, n_failed, n_skipped, n_run, elapsed, engine, df,
                      reruns, n_rejected)
-
-
-def _run_dask(todo, funcs, token, done, *, workers: int, client, scheduler: str | None, processes: bool) -> str:
-    from dask.distributed import Client, LocalCluster, as_completed
-
-    cluster = None
-    own_client = client is None
-    if client is not None:
-        engine = f"dask scheduler {scheduler}"
-    else:
-        import dask
-
-        # Dask's default MALLOC_TRIM_THRESHOLD_=65536 for worker processes made each assessment about
-        # 1.7x slower here (the image and FE steps allocate and free many MB-sized arrays); unset it.
-        with dask.config.set({"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}):
-            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=processes,
-                                   dashboard_address=None, silence_logs=40)
-        client = Client(cluster)
-        engine = f"dask LocalCluster({workers} {'processes' if processes else 'threads'})"
-    try:
-        keys = [f"patient-{r.patient_id}-{token}" for r in todo]
-        futures = client.map(safe_call, funcs, todo, [token] * len(todo), key=keys, pure=False)
-        by_key = {f.key: r for f, r in zip(futures, todo)}
-        for fut in as_completed(futures):
-            try:
-                res = fut.result()
-            except Exception as e:  # noqa: BLE001 -- worker died / task lost: record, continue
-                res = _error_result(by_key[fut.key], e, run_token=token, elapsed_s=None, tb=None)
-                res["error_kind"] = "worker"
-            done(res)
-            fut.release()
-    finally:
-        if own_client:
-            client.close()
-        if cluster is not None:
-            cluster.close()
-    return engine

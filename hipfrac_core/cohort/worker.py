@@ -4,12 +4,13 @@
 maps over the manifest by default; :func:`cohort_row` flattens an assessment
 into the columns of :data:`hipfrac_core.cohort.tables.COLUMNS`.
 
-:func:`row_case_inputs` names the case a row *will* be, without decoding an
-image (it hashes the files' bytes); the runner calls it in the client before
-dispatch, so a changed manifest row or a replaced image re-runs that patient.
-Both it and :func:`assess_manifest_row` take their options from
-:func:`options_for_row`, so the hash the runner compares and the hash the
-assessment records cannot disagree.
+:func:`row_case` is the :class:`~hipfrac_core.case.CaseInputs` a row is
+assessed as; its hash names the case a row *will* be without decoding an
+image (it hashes the files' bytes).  The runner takes it in the client before
+dispatch, so a changed manifest row or a replaced image re-runs that patient,
+and :func:`assess_manifest_row` assesses the same ``row_case`` on the worker,
+so the hash the runner compares and the hash the assessment records cannot
+disagree.
 """
 from __future__ import annotations
 
@@ -19,7 +20,7 @@ import os
 from hipfrac_core.cohort.manifest import ManifestRow, patient_from_row
 from hipfrac_core.errors import AssessmentFailed, ImageError
 
-__all__ = ["AssessmentFailed", "patient_from_row", "options_for_row", "row_case_inputs", "cohort_row",
+__all__ = ["AssessmentFailed", "patient_from_row", "options_for_row", "row_case", "row_case_inputs", "cohort_row",
            "assess_manifest_row", "ensemble_columns", "ENSEMBLE_CASES"]
 
 _ROIS = ("neck", "intertrochanter", "subtrochanter", "whole")
@@ -42,20 +43,21 @@ def options_for_row(row: ManifestRow, options=None):
                                whole_body_spacing_mm=row.whole_body_spacing_mm or opts.whole_body_spacing_mm)
 
 
-def row_case_inputs(row: ManifestRow, options=None, corrections=()) -> dict:
-    """The case inputs of a row (:attr:`~hipfrac_core.case.CaseInputs.inputs`), hashing files only.
+def row_case(row: ManifestRow, options=None, corrections=()):
+    """The :class:`~hipfrac_core.case.CaseInputs` a manifest row is assessed as (nothing hashed yet).
 
-    ``corrections``: the manual corrections the row will be assessed with
-    (a corrected review's, :mod:`hipfrac_core.cohort.reviews`).
+    ``options``: the run's (:func:`options_for_row` applies the row's
+    pixel-spacing overrides); ``corrections``: the manual corrections the row
+    will be assessed with (a corrected review's,
+    :mod:`hipfrac_core.cohort.reviews`).
 
     Raises
     ------
     ImageError
         An image file of the row does not exist (the message names the
-        manifest column).
-    HipfracError, OSError
-        Other inputs that cannot be used (a parameter out of range, an
-        unreadable file).
+        manifest column: hashing it would name only the file).
+    HipfracError
+        A patient parameter out of range.
     """
     from hipfrac_core.case import CaseInputs
 
@@ -65,7 +67,18 @@ def row_case_inputs(row: ManifestRow, options=None, corrections=()) -> dict:
         if path is not None and not os.path.isfile(path):
             raise ImageError(f"{role.replace('_', '-')} image {str(path)!r} (manifest column {role!r}) "
                              "does not exist or is not a file; expected a DXA image file")
-    return CaseInputs(patient_from_row(row), options_for_row(row, options), tuple(corrections)).inputs
+    return CaseInputs(patient_from_row(row), options_for_row(row, options), tuple(corrections))
+
+
+def row_case_inputs(row: ManifestRow, options=None, corrections=()) -> dict:
+    """The case inputs of a row (:attr:`~hipfrac_core.case.CaseInputs.inputs` of :func:`row_case`), hashing files only.
+
+    Raises
+    ------
+    ImageError, HipfracError, OSError
+        As :func:`row_case`, and an unreadable file.
+    """
+    return row_case(row, options, corrections).inputs
 
 
 def cohort_row(assessment) -> dict:
@@ -133,10 +146,9 @@ def assess_manifest_row(row: ManifestRow, options=None, *, include_paths: bool =
     unless ``include_paths`` (the runner stores the manifest's paths relative
     to its folder).
     """
-    from hipfrac_core.case import CaseInputs
     from hipfrac_core.use_case import run_case
 
-    run = run_case(CaseInputs(patient_from_row(row), options_for_row(row, options), tuple(corrections)))
+    run = run_case(row_case(row, options, corrections))
     a = run.assessment
     if not a:
         raise AssessmentFailed(f"{a.failed_step}: {a.reason}")
