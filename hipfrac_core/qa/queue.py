@@ -4,10 +4,11 @@
 (:func:`hipfrac_core.cohort.manifest.read_manifest`), skips every hip scan
 the store already has a segmentation of (same patient key, same image
 SHA-256 -- the file's bytes, as the loader hashes them), segments and flags
-the others (:func:`segment_and_flag`) on a Dask ``LocalCluster`` as the
-cohort runner does (``workers=N`` single-threaded worker processes;
-``workers=0`` in-process, no Dask), and stores each segmentation with its
-QA flags as an open review item.  The client is the only writer to the store.
+the others (:func:`segment_and_flag`) on the executor the cohort runner
+uses (:mod:`hipfrac_core.parallel`: ``workers=N`` single-threaded worker
+processes of a ``LocalCluster``, ``workers=0`` in-process, no Dask, or an
+existing scheduler), and stores each segmentation with its QA flags as an
+open review item.  The client is the only writer to the store.
 
 The patient key is the store's keyed hash of the manifest's ``patient_id``
 (the ID itself is not stored, as ``hipfrac qa add`` does).
@@ -15,23 +16,23 @@ The patient key is the store's keyed hash of the manifest's ``patient_id``
 A scan hipfrac cannot use (a :class:`~hipfrac_core.errors.HipfracError`
 or an ``OSError``: an unreadable file, a whole-body image ...) is reported
 in :attr:`QueueRun.refused` and the others go on; any other exception is a
-bug and propagates (with the worker's traceback).  A segmentation that
-*fails* (a falsy geometry) is not a refusal: it is queued with priority 1.
-
-The cohort runner (:mod:`hipfrac_core.cohort.runner`) exposes no public
-cluster helper (its ``_run_dask`` is private and tied to its result
-files), so :func:`map_on_dask` is a small equivalent here.
+bug and propagates (with the worker's traceback), as does a lost worker;
+the executor then cancels the scans still queued and closes its cluster.
+A segmentation that *fails* (a falsy geometry) is not a refusal: it is
+queued with priority 1.
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any, Callable
 
 from hipfrac_core.case import file_sha256
 from hipfrac_core.errors import HipfracError, ImageError, InputError
+from hipfrac_core.parallel import Engine, Executor
 
-__all__ = ["QueueRun", "segment_and_flag", "map_on_dask", "queue_manifest"]
+__all__ = ["QueueRun", "segment_and_flag", "queue_manifest"]
 
 _REFUSALS = (HipfracError, OSError)
 
@@ -88,40 +89,24 @@ def segment_and_flag(path: str, *, spacing_mm: float | None = None, neck_abmd: f
             "qa": qa.to_dict()}
 
 
-def map_on_dask(func: Callable, items: list, *, workers: int, processes: bool = True
-                ) -> Iterator[tuple[int, Any]]:
-    """``(index, func(**item))`` for each item (dicts of keyword arguments), as they finish.
+def _segment_all(items: list[dict], engine: Engine) -> tuple[dict[int, dict], str]:
+    """:func:`segment_and_flag` of each item (its keyword arguments) by index, and the engine that ran them.
 
-    ``workers=0``: in-process, in order.  Otherwise a ``LocalCluster`` of
-    ``workers`` single-threaded workers (processes unless ``processes`` is
-    False), closed when the iteration ends; an exception raised by ``func``
-    is re-raised here.
+    Raises the first exception a scan's segmentation raised (a bug: the
+    refusals come back as ``{"refused": ...}``) or a lost worker's error.
     """
-    if workers <= 0:
-        for i, kw in enumerate(items):
-            yield i, func(**kw)
-        return
-    import dask
-    from dask.distributed import Client, LocalCluster, as_completed
-
-    # as the cohort runner: Dask's worker MALLOC_TRIM_THRESHOLD_ slows the image steps; unset it
-    with dask.config.set({"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}):
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=processes,
-                               dashboard_address=None, silence_logs=40)
-    client = Client(cluster)
-    try:
-        futures = [client.submit(func, pure=False, **kw) for kw in items]
-        index = {f.key: i for i, f in enumerate(futures)}
-        for fut in as_completed(futures):
-            yield index[fut.key], fut.result()
-            fut.release()
-    finally:
-        client.close()
-        cluster.close()
+    tasks = [(str(i), functools.partial(segment_and_flag, **kw)) for i, kw in enumerate(items)]
+    results: dict[int, dict] = {}
+    with Executor(engine) as ex:
+        for res in ex.run(tasks):
+            if res.error is not None:
+                raise res.error  # with the worker's traceback; leaving the executor cancels the rest
+            results[int(res.key)] = res.value
+    return results, ex.label
 
 
-def queue_manifest(manifest, store, *, workers: int = 2, processes: bool = True,
-                   progress: Callable[[str], None] | None = None) -> QueueRun:
+def queue_manifest(manifest: str | Path | list, store, *, workers: int = 2, processes: bool = True,
+                   scheduler: str | None = None, progress: Callable[[str], None] | None = None) -> QueueRun:
     """Segment, flag and queue every manifest hip scan the store has no segmentation of (see module doc).
 
     Parameters
@@ -132,14 +117,26 @@ def queue_manifest(manifest, store, *, workers: int = 2, processes: bool = True,
         0 = in-process; N >= 1 = LocalCluster of N workers.
     processes : bool
         LocalCluster workers as processes (True) or threads.
+    scheduler : str, optional
+        Address of an existing Dask scheduler (overrides ``workers``); its
+        workers must see the scan files.
     progress : callable(str), optional
         Called with one line per refused scan.
 
     Returns
     -------
     QueueRun
+
+    Raises
+    ------
+    InputError
+        ``workers`` is not an integer >= 0, or ``scheduler`` is not an address.
+    ConnectionError
+        ``scheduler`` cannot be reached (nothing is added to the store).
     """
     from hipfrac_core.cohort.manifest import read_manifest
+
+    engine = Engine(workers=workers, processes=processes, scheduler=scheduler)
 
     rows = read_manifest(manifest) if isinstance(manifest, (str, Path)) else list(manifest)
     # a path can hold a patient's name: scan paths are stored only relative to an image root the user
@@ -163,10 +160,7 @@ def queue_manifest(manifest, store, *, workers: int = 2, processes: bool = True,
             continue
         todo.append((row, key))
     items = [{"path": str(r.hip), "spacing_mm": r.hip_spacing_mm, "neck_abmd": r.neck_abmd_g_cm2} for r, _ in todo]
-    engine = "in-process" if workers <= 0 else f"dask LocalCluster({workers} {'processes' if processes else 'threads'})"
-    results: dict[int, dict] = {}
-    for i, res in map_on_dask(segment_and_flag, items, workers=workers, processes=processes):
-        results[i] = res
+    results, label = _segment_all(items, engine)
     added = []
     for i, (row, key) in enumerate(todo):  # the client writes, in manifest order
         res = results[i]
@@ -185,4 +179,4 @@ def queue_manifest(manifest, store, *, workers: int = 2, processes: bool = True,
     if progress is not None:
         for pid, why in refused:
             progress(f"{pid}: refused: {why}")
-    return QueueRun(tuple(added), tuple(skipped), tuple(refused), engine, tuple(files))
+    return QueueRun(tuple(added), tuple(skipped), tuple(refused), label, tuple(files))
