@@ -18,7 +18,10 @@ It also times the client-side resume check alone (each row's case inputs:
 SHA-256 of the image files, no decoding) as a share of a patient's
 in-process time.  The machine is noisy: compare the numbers of one run with
 each other (``--repeat R`` alternates the engines R times), and read the
-1-minute load average printed beside each run.
+1-minute load average printed beside each run.  The CPU seconds per patient
+(of the client and of the ended worker processes) separate the work the
+parallel run adds (start-up, imports, transfer) from time spent waiting
+for a CPU that other jobs hold.
 
 With ``--ensemble N`` it also runs the cohort in-process with each
 patient's fall ensemble of N falls (``hipfrac cohort --ensemble N``) and
@@ -27,6 +30,7 @@ and the resulting rate.
 """
 import argparse
 import os
+import resource
 import shutil
 import statistics
 import tempfile
@@ -43,15 +47,23 @@ def _timed_run(rows, out: Path, workers: int, options=None) -> dict:
     """One run from scratch; rates in patients per minute."""
     shutil.rmtree(out, ignore_errors=True)
     stamps = []
+    cpu0 = _cpu_s()
     t = time.perf_counter()
     res = run_cohort(rows, out, workers=workers, progress=False, options=options,
                      on_result=lambda r: stamps.append(time.perf_counter()))
     wall = time.perf_counter() - t
+    cpu = _cpu_s() - cpu0  # the worker processes have ended (the cluster is closed): their CPU is counted
     k = max(1, workers)  # results that carry a worker's start-up
     steady = 60 * (len(stamps) - k) / (stamps[-1] - stamps[k - 1]) if len(stamps) > k else float("nan")
     return {"n": res.n_run, "ok": res.n_ok, "wall_s": wall, "start_s": stamps[k - 1] - t,
             "wall_rate": 60 * res.n_run / wall, "steady_rate": steady, "load": os.getloadavg()[0],
-            "engine": res.engine, "table": res.table}
+            "engine": res.engine, "table": res.table, "cpu_per_patient_s": cpu / max(1, res.n_run)}
+
+
+def _cpu_s() -> float:
+    """CPU seconds of this process and of its ended child processes (a LocalCluster's workers and nanny)."""
+    own, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
 
 
 def main() -> None:
@@ -81,14 +93,14 @@ def main() -> None:
         engines.insert(1, ("LocalCluster 1 worker process", 1))
     results: dict[int, list[dict]] = {w: [] for _, w in engines}
     print(f"\n{'engine':34s} {'n':>4s} {'ok':>4s} {'wall s':>7s} {'start s':>8s} {'wall pat/min':>13s} "
-          f"{'steady pat/min':>15s} {'1000 pat (min)':>15s} {'load avg':>9s}")
+          f"{'steady pat/min':>15s} {'1000 pat (min)':>15s} {'CPU s/pat':>10s} {'load avg':>9s}")
     for rep in range(args.repeat):
         for label, w in engines:
             r = _timed_run(rows, base / f"run-{w}", w)
             results[w].append(r)
             print(f"{label:34s} {r['n']:4d} {r['ok']:4d} {r['wall_s']:7.1f} {r['start_s']:8.1f} {r['wall_rate']:13.1f} "
                   f"{r['steady_rate']:15.1f} {(r['start_s'] + 1000 * 60 / r['steady_rate']) / 60:15.1f} "
-                  f"{r['load']:9.1f}")
+                  f"{r['cpu_per_patient_s']:10.2f} {r['load']:9.1f}")
 
     def med(w, key):
         return statistics.median(r[key] for r in results[w])
@@ -97,6 +109,10 @@ def main() -> None:
     for key, what in (("steady_rate", "steady state"), ("wall_rate", "wall clock, start-up included")):
         one, two = med(0, key), med(2, key)
         print(f"parallel efficiency ({what}): {two:.1f} / (2 x {one:.1f}) = {two / (2 * one):.2f}")
+    print(f"CPU per patient (all processes of the run, start-up included): {med(2, 'cpu_per_patient_s'):.2f} s "
+          f"on the cluster vs {med(0, 'cpu_per_patient_s'):.2f} s in-process = "
+          f"{med(2, 'cpu_per_patient_s') / med(0, 'cpu_per_patient_s'):.2f}x; an efficiency below 1 / that ratio "
+          "is time the run waited for a CPU (other jobs on the machine), not work the parallel run added")
     per_patient_s = 60 / med(0, "steady_rate")
     print(f"client-side resume check (case inputs of a row, file hashing only): {1e3 * hash_s:.2f} ms per patient "
           f"= {100 * hash_s / per_patient_s:.2f} % of an in-process patient ({per_patient_s:.2f} s)")
