@@ -21,7 +21,8 @@ from sqlalchemy import URL, Engine, create_engine, event, make_url
 
 from hipfrac_core.errors import OutputError
 
-__all__ = ["DEFAULT_DB", "BUSY_TIMEOUT_S", "database_url", "make_engine", "sqlite_path"]
+__all__ = ["DEFAULT_DB", "BUSY_TIMEOUT_S", "database_url", "make_engine", "sqlite_path", "safe_name",
+           "open_error"]
 
 #: The store a command uses without ``--db``.
 DEFAULT_DB = "./hipfrac.sqlite"
@@ -40,6 +41,43 @@ def database_url(db: str | os.PathLike) -> URL:
     if url.get_backend_name() not in ("sqlite", "postgresql"):
         raise OutputError(f"--db must be a SQLite file path or a postgresql:// URL, got {url.drivername}://")
     return url
+
+
+def safe_name(db: str | os.PathLike) -> str:
+    """``db`` as it may be shown: a SQLite path as given, a URL with its password replaced by ``***``.
+
+    >>> safe_name("postgresql://hip:s3cret@db.example:5432/hip")
+    'postgresql+psycopg://hip:***@db.example:5432/hip'
+    >>> safe_name("notes/hipfrac.sqlite")
+    'notes/hipfrac.sqlite'
+    """
+    text = os.fspath(db)
+    if "://" not in text:
+        return text
+    try:
+        return database_url(text).render_as_string(hide_password=True)
+    except Exception:  # a URL SQLAlchemy cannot parse: name its scheme only, never the rest
+        return text.split("://", 1)[0] + "://..."
+
+
+def open_error(db: str | os.PathLike, exc: BaseException) -> str:
+    """One line saying why the store ``db`` cannot be opened, naming it without its password.
+
+    ``exc`` is the database driver's error (wrapped by SQLAlchemy); only the
+    first line of the driver's own message is kept, and a password that
+    appears in it is replaced by ``***`` as well.
+    """
+    orig = getattr(exc, "orig", None) or exc
+    reason = (str(orig).strip().splitlines() or [type(orig).__name__])[0]
+    text = os.fspath(db)
+    if "://" in text:
+        try:
+            password = make_url(text).password
+        except Exception:
+            password = None
+        if password:
+            reason = reason.replace(str(password), "***")
+    return f"cannot open the case store {safe_name(db)!r}: {reason}"
 
 
 def sqlite_path(url: URL) -> Path | None:

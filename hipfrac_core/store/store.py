@@ -55,6 +55,7 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from sqlalchemy import CursorResult, delete, insert, select, update
+from sqlalchemy import exc as sa_exc
 
 from hipfrac_core._version import __version__
 from hipfrac_core.case import image_fingerprint
@@ -62,7 +63,7 @@ from hipfrac_core.errors import ConflictError, InputError, StoreError
 from hipfrac_core.imaging.image import DXAImage
 from hipfrac_core.io_utils import to_jsonable
 from hipfrac_core.store import migrations as mg
-from hipfrac_core.store.engine import DEFAULT_DB, make_engine
+from hipfrac_core.store.engine import DEFAULT_DB, make_engine, open_error
 from hipfrac_core.store.schema import REVIEW_STATUSES, SCHEMA_VERSION, metadata_for
 
 __all__ = ["StoreError", "ConflictError", "ReviewItem", "AuditEntry", "Store", "SYSTEM_USER", "UNDO_WHAT"]
@@ -171,7 +172,10 @@ class Store:
     Raises
     ------
     StoreError
-        A store newer than this hipfrac, or an older one with ``upgrade=False``.
+        A store newer than this hipfrac, or an older one with ``upgrade=False``;
+        a database that cannot be reached or read (no server, wrong password,
+        host, port or database, a file that is not a database), in one line
+        that names the store without its password.
     OutputError
         A SQLite file that cannot be created.
     """
@@ -183,7 +187,15 @@ class Store:
         self.tables = metadata_for(SCHEMA_VERSION).tables
         try:
             self._salt = self._open(upgrade)
-        except BaseException:  # whatever stops the open (a refusal or a bug): no connection left, re-raised
+        except (sa_exc.OperationalError, sa_exc.InterfaceError) as e:  # no server, wrong password/host/db
+            self.engine.dispose()
+            raise StoreError(open_error(db, e)) from None
+        except sa_exc.DatabaseError as e:
+            self.engine.dispose()
+            if type(e) is not sa_exc.DatabaseError:  # a ProgrammingError, IntegrityError...: a bug of ours
+                raise
+            raise StoreError(open_error(db, e) + " (expected a hipfrac case store)") from None  # not a database
+        except BaseException:  # whatever else stops the open (a refusal or a bug): no connection left, re-raised
             self.engine.dispose()  # a refused or failed open leaves no connection behind
             raise
 
