@@ -15,11 +15,12 @@ one failing with "database is locked" half-way through a read-then-write.
 from __future__ import annotations
 
 import os
+import sqlite3
 from pathlib import Path
 
 from sqlalchemy import URL, Engine, create_engine, event, make_url
 
-from hipfrac_core.errors import OutputError
+from hipfrac_core.errors import OutputError, StoreError
 
 __all__ = ["DEFAULT_DB", "BUSY_TIMEOUT_S", "database_url", "make_engine", "sqlite_path", "safe_name",
            "open_error"]
@@ -87,8 +88,49 @@ def sqlite_path(url: URL) -> Path | None:
     return Path(url.database)
 
 
+#: The first 16 bytes of every SQLite 3 database file.
+SQLITE_HEADER = b"SQLite format 3\x00"
+
+
+def _refuse_foreign(path: Path) -> None:
+    """Refuse, before anything touches it, a ``--db`` that is not (or cannot become) a SQLite store.
+
+    A dangling symbolic link is refused (it would create the store at its
+    target), as is anything but a regular file, a non-empty file that does
+    not start with the SQLite header (a text file, an image...), and a SQLite
+    database with tables but no hipfrac schema (read in read-only mode).
+    """
+    expected = "expected a hipfrac case store (a SQLite file, or a new path)"
+    if path.is_symlink() and not path.exists():
+        raise StoreError(f"{str(path)!r} is a symbolic link to nothing; {expected}, got a dangling link")
+    if not path.exists():
+        return
+    if not path.is_file():
+        raise StoreError(f"{str(path)!r} is not a regular file; {expected}")
+    try:
+        with open(path, "rb") as f:
+            head = f.read(len(SQLITE_HEADER))
+    except OSError as e:
+        raise OutputError(f"cannot read the store {str(path)!r}: {e.strerror}") from None
+    if head and head != SQLITE_HEADER:
+        raise StoreError(f"{str(path)!r} is not a database (no SQLite header); {expected}, got another kind of file")
+    if head:  # another program's SQLite database: read-only look, before WAL mode or 0600 touch it
+        try:
+            con = sqlite3.connect(f"{path.resolve().as_uri()}?mode=ro", uri=True)
+            try:
+                names = {r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+            finally:
+                con.close()
+        except sqlite3.DatabaseError as e:
+            raise StoreError(f"cannot read the store {str(path)!r}: {e}; {expected}") from None
+        if names and "schema_version" not in names:
+            shown = ", ".join(sorted(names)[:5]) + (", ..." if len(names) > 5 else "")
+            raise StoreError(f"{str(path)!r} is another program's SQLite database (tables {shown}); {expected}")
+
+
 def _private_file(path: Path) -> None:
     """Create ``path`` (if missing) readable and writable by its owner only (0600)."""
+    _refuse_foreign(path)
     if not path.parent.is_dir():
         raise OutputError(f"the store's folder {str(path.parent)!r} does not exist; expected an existing folder")
     try:

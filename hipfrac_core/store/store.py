@@ -56,6 +56,7 @@ from typing import Any, Mapping
 
 from sqlalchemy import CursorResult, delete, insert, select, update
 from sqlalchemy import exc as sa_exc
+from sqlalchemy import inspect as sa_inspect
 
 from hipfrac_core._version import __version__
 from hipfrac_core.case import image_fingerprint
@@ -204,6 +205,11 @@ class Store:
         with self.engine.begin() as conn:
             have = mg.current_version(conn)
             if have is None:
+                others = sorted(sa_inspect(conn).get_table_names())
+                if others:  # someone else's database: nothing of ours is written into it
+                    raise StoreError(f"the database holds tables that are not a hipfrac store ({', '.join(others[:5])}"
+                                     f"{', ...' if len(others) > 5 else ''}); expected a hipfrac case store or an "
+                                     "empty database")
                 mg.create_schema(conn)
             elif have > SCHEMA_VERSION:
                 raise StoreError(f"the store is schema version {have}, written by a newer hipfrac; this "

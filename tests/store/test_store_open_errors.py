@@ -63,3 +63,66 @@ def test_safe_name_never_shows_a_password():
     assert SECRET not in safe_name(f"postgresql://u:{SECRET}@h/db")
     assert SECRET not in safe_name(f"postgresql+psycopg://u:{SECRET}@h:5/db?sslmode=require")
     assert safe_name("store.sqlite") == "store.sqlite"
+
+
+# -- a file that is not ours is refused before we touch it ------------------------------------
+def test_a_text_file_is_refused_untouched(tmp_path, capsys):
+    path = tmp_path / "notes.txt"
+    path.write_text("my notes\n")
+    path.chmod(0o644)
+    line = _one_line_without_secret(capsys, ["qa", "status", "--db", str(path)])
+    assert "is not a database" in line
+    assert path.read_text() == "my notes\n" and (path.stat().st_mode & 0o777) == 0o644  # not even chmod-ed
+    link = tmp_path / "link.sqlite"
+    link.symlink_to(path)
+    _one_line_without_secret(capsys, ["qa", "status", "--db", str(link)])
+    assert (path.stat().st_mode & 0o777) == 0o644
+
+
+def test_another_programs_sqlite_database_is_refused_untouched(tmp_path, capsys):
+    import sqlite3
+
+    path = tmp_path / "places.sqlite"
+    con = sqlite3.connect(path)
+    con.execute("CREATE TABLE bookmarks (url TEXT)")
+    con.execute("INSERT INTO bookmarks VALUES ('https://example.org')")
+    con.commit()
+    con.close()
+    path.chmod(0o644)
+    before = path.read_bytes()
+    for command in COMMANDS:
+        line = _one_line_without_secret(capsys, [*command, "--db", str(path)])
+        assert "another program's SQLite database" in line and "bookmarks" in line, line
+    assert path.read_bytes() == before and (path.stat().st_mode & 0o777) == 0o644
+    assert not (tmp_path / "places.sqlite-wal").exists()
+
+
+def test_a_dangling_link_creates_nothing(tmp_path, capsys):
+    link = tmp_path / "store.sqlite"
+    target = tmp_path / "elsewhere.sqlite"
+    link.symlink_to(target)
+    line = _one_line_without_secret(capsys, ["qa", "status", "--db", str(link)])
+    assert "symbolic link to nothing" in line and not target.exists()
+
+
+def test_a_new_path_and_a_link_to_a_store_still_work(tmp_path, capsys):
+    path = tmp_path / "store.sqlite"
+    assert hipfrac(["qa", "status", "--db", str(path)]) == 0 and path.exists()
+    link = tmp_path / "link.sqlite"
+    link.symlink_to(path)
+    assert hipfrac(["qa", "status", "--db", str(link)]) == 0
+    capsys.readouterr()
+
+
+def test_a_postgres_database_with_other_tables_is_refused(pg_url, capsys):
+    from sqlalchemy import create_engine, text
+
+    eng = create_engine(pg_url)
+    with eng.begin() as c:
+        c.execute(text("CREATE TABLE bookmarks (url TEXT)"))
+    line = _one_line_without_secret(capsys, ["qa", "status", "--db", pg_url])
+    assert "not a hipfrac store" in line and "bookmarks" in line
+    with eng.connect() as c:
+        names = {r[0] for r in c.execute(text("SELECT tablename FROM pg_tables WHERE schemaname = 'public'"))}
+    eng.dispose()
+    assert names == {"bookmarks"}  # none of hipfrac's tables written into it
