@@ -124,8 +124,9 @@ class PatientInputs(param.Parameterized):
         origins = {"hip": _Origin("demo", "", path=Path(p.hip))}
         if p.whole_body is not None:
             origins["whole_body"] = _Origin("demo", "", path=Path(p.whole_body))
-        images = {k: o.read(k, include_identifiers=self.include_identifiers) for k, o in origins.items()}
+        images = {k: o.read(k, include_identifiers=False) for k, o in origins.items()}
         values = self._case_defaults()
+        values["include_identifiers"] = False  # a new case: de-identified until the user asks again
         values.update(
             hip_image=images["hip"], whole_body_image=images.get("whole_body"), sex=p.sex,
             height_m=float(p.height_m), mass_kg=float(p.mass_kg),
@@ -164,8 +165,10 @@ class PatientInputs(param.Parameterized):
                 f"the limit is {MAX_UPLOAD_BYTES / 2**20:.0f} MB"
             )
         origin = _Origin("upload", name, data=bytes(data))
+        # identifiers are chosen per patient: another patient's scan is read de-identified (the choice resets)
+        ids = bool(self.include_identifiers and self.same_patient)
         try:
-            image = origin.read(kind, include_identifiers=self.include_identifiers)
+            image = origin.read(kind, include_identifiers=ids)
         except HipfracError:
             self._pending = (kind, origin)
             raise
@@ -288,6 +291,7 @@ class PatientInputs(param.Parameterized):
             self._origins[kind] = origin
         else:
             values = self._case_defaults()
+            values["include_identifiers"] = False  # a new patient's report is de-identified until asked again
             values["spacing_mm"] = origin.spacing_mm  # the spacing this very file was read with
             self._origins = {kind: origin}
         values[f"{kind}_image"] = image

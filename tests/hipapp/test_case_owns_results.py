@@ -153,3 +153,25 @@ def test_the_stress_step_says_standard_fall_only_for_the_thesis_defaults():
     s.alpha_deg = float(AppState.param.alpha_deg.default)  # back to the thesis defaults
     stress._refresh()
     assert "standard" in stress.conditions.object.lower()
+
+
+def test_identifiers_are_chosen_per_patient(phantom):
+    """'Include patient identifiers' ticked for A does not carry over to B (issue 20): B's report is
+    de-identified until B's operator asks; with "Same patient" the choice stays."""
+    s = AppState(include_ensemble=False)
+    s.load_upload("hip", io.dicom_bytes(phantom.image, patient_name="FIRST^ANNA", patient_id="A-1"), "a.dcm")
+    s.param.update(sex="female", height_m=1.6, mass_kg=62.0)
+    s.include_identifiers = True
+    assert "FIRST^ANNA" in s.report_bytes()["json"].decode()
+    s.load_upload("hip", io.dicom_bytes(phantom.image, patient_name="SECOND^BEA", patient_id="B-2"), "b.dcm")
+    s.param.update(sex="female", height_m=1.6, mass_kg=62.0)
+    assert s.include_identifiers is False
+    text = s.report_bytes()["json"].decode()
+    assert "SECOND^BEA" not in text and "B-2" not in text and "FIRST^ANNA" not in text
+    s.include_identifiers = True
+    s.same_patient = True
+    s.load_upload("hip", io.dicom_bytes(phantom.image, patient_name="SECOND^BEA", patient_id="B-2"), "b2.dcm")
+    assert s.include_identifiers is True and "SECOND^BEA" in s.report_bytes()["json"].decode()
+    s.same_patient = False
+    s.load_demo()
+    assert s.include_identifiers is False

@@ -126,6 +126,8 @@ def test_report_of_a_new_patient_has_no_trace_of_the_demo(tmp_path, phantom):
     s.load_demo()
     s.include_identifiers = True
     s.load_upload("hip", io.dicom_bytes(phantom.image, patient_name="NEW^PATIENT", patient_id="NEW-7"), "new.dcm")
+    assert s.include_identifiers is False  # chosen per patient (issue 20): the new one's operator asks again
+    s.include_identifiers = True
     rep = json.loads(s.report_bytes()["json"])
     assert rep["case_hash"] == s.case_hash()
     text = json.dumps(rep)

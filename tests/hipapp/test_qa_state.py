@@ -201,7 +201,7 @@ def test_qa_bad_input_is_one_line(what, tmp_path, capsys):
         argv = ["--qa", str(tmp_path / "none.sqlite"), "--reviewer", "alice"]
     elif what == "not a store":
         (tmp_path / "junk.sqlite").write_text("hello")
-        argv, expect = ["--qa", str(tmp_path / "junk.sqlite"), "--reviewer", "alice"], "cannot open the store"
+        argv, expect = ["--qa", str(tmp_path / "junk.sqlite"), "--reviewer", "alice"], "expected a hipfrac case store"
     elif what == "newer store":
         with Store(tmp_path / "new.sqlite") as s, s.engine.begin() as c:
             c.execute(text("INSERT INTO schema_version (version, applied_utc, software_version) "
