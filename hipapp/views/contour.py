@@ -90,6 +90,11 @@ def _name_hook(name):
     return hook
 
 
+def _values(v) -> list:
+    """A stream column (None, a list or a numpy array) as a plain list."""
+    return [] if v is None else list(np.asarray(v).ravel())
+
+
 class ContourView(pn.viewable.Viewer):
     """Hip image + contour, head circle, axes, sections, ROIs; drag to correct."""
 
@@ -364,11 +369,16 @@ class ContourView(pn.viewable.Viewer):
         self._try(lambda: self.state.set_head_circle(*vals), "setting the head circle")
 
     def _on_landmark_drag(self, data=None, **kw):
-        if not data or not data.get("x"):
+        # the stream sends lists or numpy arrays (never test those for truth), and also fires for a
+        # hip-only patient, whose empty landmark layer has nothing to move: that is not an error
+        if not data or self.state.whole_body_image is None:
+            return
+        xs, ys = _values(data.get("x")), _values(data.get("y"))
+        if not xs:
             return
         current = self._current_landmarks()
-        names = list(data.get("name") or self._landmark_names)
-        for name, x, y in zip(names, data["x"], data["y"]):
+        names = [str(n) for n in _values(data.get("name"))] or self._landmark_names
+        for name, x, y in zip(names, xs, ys):
             old = current.get(name)
             if old is None or abs(old[0] - x) > 1e-6 or abs(old[1] - y) > 1e-6:
                 self._try(lambda: self.state.set_landmark(name, float(x), float(y)), "moving a landmark")

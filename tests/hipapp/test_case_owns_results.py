@@ -175,3 +175,29 @@ def test_identifiers_are_chosen_per_patient(phantom):
     s.same_patient = False
     s.load_demo()
     assert s.include_identifiers is False
+
+
+def test_landmark_stream_events_for_a_hip_only_patient_are_no_error(phantom):
+    """The whole-body landmark layer's stream fires for a hip-only patient too, with lists or numpy
+    arrays: no false "load a whole-body image" error and no ValueError (issue 20)."""
+    import numpy as np
+
+    from hipapp.views.contour import ContourView
+
+    s = AppState(include_ensemble=False)
+    view = ContourView(state=s)
+    s.load_upload("hip", io.dicom_bytes(phantom.image, patient_id="A-1"), "a.dcm")
+    for data in ({"x": [], "y": [], "name": []}, {"x": np.array([]), "y": np.array([]), "name": np.array([])},
+                 {"x": np.array([10.0]), "y": np.array([20.0]), "name": np.array(["knee"])}):
+        view._on_landmark_drag(data)
+        assert not view.error.visible, view.error.object
+    s.same_patient = True
+    from hipfrac_core.phantoms.whole_body import make_whole_body_phantom
+
+    wb = io.dicom_bytes(make_whole_body_phantom(sex="female", height_m=1.6, mass_kg=62.0).image, patient_id="A-1")
+    s.load_upload("whole_body", wb, "wb.dcm")
+    name = s.landmark_names()[0]
+    x, y = view._current_landmarks()[name]
+    view._on_landmark_drag({"x": np.array([x + 5.0]), "y": np.array([y]), "name": np.array([name])})
+    assert not view.error.visible, view.error.object
+    assert s.landmarks.get(name) == pytest.approx((x + 5.0, y), abs=0.01)  # numpy columns move it like lists
