@@ -117,8 +117,9 @@ class FallInputs(param.Parameterized):
 
         A loaded recording is kept (it is unused until torques='recorded').
         """
+        reset = {"inputs_reset": self.inputs_reset + 1} if "inputs_reset" in self.param else {}
         self.param.update(**THESIS_INITIAL_CONDITIONS, kappa_deg=None, torques=self.param.torques.default,
-                          fall_from="standing")
+                          fall_from="standing", **reset)
 
     def load_fall_recording(self, data: bytes, filename: str) -> FallRecording:
         """Read an uploaded fall recording CSV with the core's reader.

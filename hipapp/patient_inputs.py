@@ -86,6 +86,8 @@ class PatientInputs(param.Parameterized):
     patient_source = param.String(default="", doc="'demo', 'upload', 'demo + upload' or '' (nothing loaded).")
     patient_id = param.String(default="", doc="Identifier for the report (kept out of it unless identifiers are included).")
     same_patient = param.Boolean(default=False, doc="Loading an image keeps the other image and the patient's data (off: a new case).")
+    inputs_reset = param.Integer(default=0, doc="Counts the loads and resets that set many inputs at once (a "
+                                 "form shows the values in use again, a refused typed value included).")
     include_identifiers = param.Boolean(default=False, doc="Put DICOM patient identifiers in the report (off: de-identified).")
 
     #: Every input of a case (set by the class that composes the models): a new patient resets them all.
@@ -300,7 +302,7 @@ class PatientInputs(param.Parameterized):
     def _publish_inputs(self, values: dict[str, Any], **extra) -> None:
         kinds = [k for k in IMAGE_KINDS if values.get(f"{k}_image", getattr(self, f"{k}_image")) is not None]
         sources = sorted({self._origins[k].source for k in kinds if k in self._origins})
-        self.param.update(**values, patient_source=" + ".join(sources), **extra)
+        self.param.update(**values, patient_source=" + ".join(sources), inputs_reset=self.inputs_reset + 1, **extra)
 
     def _reread_with_identifiers(self) -> None:
         """Re-read the loaded files so their DICOM identifiers are there (same content: the case is unchanged)."""

@@ -119,6 +119,8 @@ class NumberField(pn.viewable.Viewer):
         self._syncing = False
         self.widget.param.watch(self._typed, "value")
         owner.param.watch(self._changed, [pname])
+        if "inputs_reset" in owner.param:  # a new patient or "Thesis defaults": the box shows the value in use
+            owner.param.watch(self._resync, ["inputs_reset"])
 
     def _in_use(self):
         v = getattr(self.owner, self.pname)
@@ -148,6 +150,14 @@ class NumberField(pn.viewable.Viewer):
             return
         self._say("")
         self.owner.param.update(**{self.pname: float(v)})
+
+    def _resync(self, *events):
+        self._syncing = True
+        try:
+            self.widget.value = getattr(self.owner, self.pname)
+        finally:
+            self._syncing = False
+        self._say("")
 
     def _changed(self, event):
         self._syncing = True

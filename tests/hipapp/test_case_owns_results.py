@@ -201,3 +201,24 @@ def test_landmark_stream_events_for_a_hip_only_patient_are_no_error(phantom):
     view._on_landmark_drag({"x": np.array([x + 5.0]), "y": np.array([y]), "name": np.array([name])})
     assert not view.error.visible, view.error.object
     assert s.landmarks.get(name) == pytest.approx((x + 5.0, y), abs=0.01)  # numpy columns move it like lists
+
+
+def test_a_refused_typed_value_does_not_outlive_a_new_patient_or_the_defaults(phantom):
+    """A refused value (red "not used" note) stays only until the inputs are set anew: a new patient's
+    form and "Thesis defaults" show the values in use (issue 20)."""
+    from hipapp.views.fall import FallView
+    from hipapp.views.patient import PatientView
+
+    s = AppState(include_ensemble=False)
+    patient, fall = PatientView(state=s), FallView(state=s)
+    s.load_demo()
+    height = patient.numbers["height_m"]
+    height.widget.value = 3.0  # outside 0.5-2.5 m: refused, not used
+    assert height.message.visible and s.height_m != 3.0
+    s.load_upload("hip", io.dicom_bytes(phantom.image, patient_id="B-2"), "b.dcm")
+    assert not height.message.visible and height.widget.value == s.height_m
+    alpha = fall.angles[0]
+    alpha.widget.value = 89.0  # out of range for alpha
+    assert alpha.message.visible
+    s.reset_fall_defaults()
+    assert not alpha.message.visible and alpha.widget.value == s.alpha_deg
