@@ -19,6 +19,7 @@ import panel as pn
 import param
 
 from hipfrac_core.femur.pipeline import default_neck_region
+from hipfrac_core.pipeline import neck_abmd
 
 from ..state import AppState, HipfracError, internal_error, plain_words, refusal_text
 from ._common import fmt, later, message_pane, table_html
@@ -410,8 +411,10 @@ class ContourView(pn.viewable.Viewer):
                 ["Head radius", fmt(g.head_radius_mm, 3, "mm")],
                 ["Neck width", fmt(g.neck_width_mm, 3, "mm")],
                 ["Neck-shaft angle", fmt(g.neck_shaft_angle_deg, 3, "°")],
-                ["Neck aBMD", fmt(g.neck_abmd_g_cm2, 3, "g/cm²")],
             ]
+            # the aBMD the report uses (a typed value first, as the core's neck_abmd rule says), with its source
+            abmd, source = neck_abmd(s.neck_abmd_g_cm2, s.hip_image, g) if s.hip_image is not None else (None, "")
+            rows.append(["Neck aBMD", fmt(abmd, 3, "g/cm²") + (f" ({html.escape(source)})" if source else "")])
             for w in g.warnings or ():
                 if w.startswith("head circle:"):  # the method used, not something to act on
                     rows.append(["Head circle method", html.escape(_method_words(w))])

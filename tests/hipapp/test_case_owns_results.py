@@ -222,3 +222,18 @@ def test_a_refused_typed_value_does_not_outlive_a_new_patient_or_the_defaults(ph
     assert alpha.message.visible
     s.reset_fall_defaults()
     assert not alpha.message.visible and alpha.widget.value == s.alpha_deg
+
+
+def test_the_contour_summary_shows_the_neck_abmd_the_report_uses(phantom):
+    """A typed neck aBMD is the one the report uses; the Contour step shows it, with its source (issue 20)."""
+    from hipapp.views.contour import ContourView
+
+    s = AppState(include_ensemble=False)
+    view = ContourView(state=s)
+    s.load_upload("hip", io.dicom_bytes(phantom.image, patient_id="A-1"), "a.dcm")
+    s.param.update(sex="female", height_m=1.6, mass_kg=62.0, neck_abmd_g_cm2=0.907)
+    view.active = True
+    view._refresh()
+    assert "0.907 g/cm²" in view.summary.object and "reported" in view.summary.object
+    rep = json.loads(s.report_bytes()["json"])
+    assert rep["bmd"]["neck_abmd_g_cm2"] == pytest.approx(0.907)  # the same value in the report
