@@ -93,10 +93,9 @@ def nb_01_body_from_dxa():
         Everything below is computed by `hipfrac_core`; this notebook only calls and plots.
         """),
         code(SETUP + """
-from hipfrac_core.phantoms.whole_body import make_whole_body_phantom
+from hipfrac_core import make_whole_body_phantom, thesis_subject  # the public face
 from hipfrac_core.body.from_dxa import body_from_whole_body, correlation_constant
 from hipfrac_core.body.landmarks import body_mask
-from hipfrac_core.body.segments import thesis_subject
 """),
         md("## A whole-body phantom\nA 1.60 m, 62 kg woman, scanned supine at 2.4 mm per pixel, with DXA-like blur and noise."),
         code("""
@@ -243,8 +242,7 @@ def nb_04_femur_segmentation():
         main difficulty — blur and noise, and an exact ground truth.
         """),
         code(SETUP + """
-from hipfrac_core.phantoms.hip import make_hip_phantom
-from hipfrac_core.femur.segmentation import segment_femur
+from hipfrac_core import make_hip_phantom, segment_femur  # the public face
 from hipfrac_core.femur.contour import smooth_image, bone_threshold
 from hipfrac_core.femur.pipeline import neck_direction
 from hipfrac_core.femur.head import head_apex
@@ -417,11 +415,9 @@ def nb_05_fe_and_fri():
         code(SETUP + """
 from IPython.display import Image, display
 from matplotlib.colors import ListedColormap
-from hipfrac_core.phantoms.hip import make_hip_phantom
-from hipfrac_core.femur.segmentation import segment_femur
+from hipfrac_core import make_hip_phantom, run_femur_fe, segment_femur  # the public face
 from hipfrac_core.femur.mesh import mesh_femur, DEFAULT_MAX_AREA_MM2, SECTION_ROIS
 from hipfrac_core.femur.material import femur_thickness_m, YIELD_LAWS, DEFAULT_YIELD_LAW
-from hipfrac_core.femur.analysis import run_femur_fe
 from hipfrac_core.femur.heatmap import render_heatmap_png
 
 ph = make_hip_phantom(seed=2, side="left")
@@ -566,10 +562,9 @@ def nb_02_fall_dynamics():
 import sympy as sp
 from importlib.resources import files
 from IPython.display import HTML, display
-from hipfrac_core.body.segments import thesis_subject
+from hipfrac_core import BodyLevelOptions, FallOptions, run_body_level, thesis_subject  # the public face
 from hipfrac_core.body.equations import derive_symbolic, params_from_body, mass_matrix, PARAM_NAMES
-from hipfrac_core.body.fall import FallOptions, simulate_fall
-from hipfrac_core.body.level import BodyLevelOptions, run_body_level
+from hipfrac_core.body.fall import simulate_fall
 from hipfrac_core.units import deg_to_rad, rad_to_deg
 from hipapp.viewer3d import FallScene, srcdoc_iframe, shutdown
 sp.init_printing(use_latex="mathjax")
@@ -717,9 +712,7 @@ def nb_03_impact_model():
           and 4.2 — or from a measured hip trajectory by the logarithmic decrement (Eqs. 4.8-4.12).
         """),
         code(SETUP + """
-from hipfrac_core.body.segments import thesis_subject, from_de_leva
-from hipfrac_core.body.fall import FallOptions
-from hipfrac_core.body.level import BodyLevelOptions, run_body_level
+from hipfrac_core import BodyLevelOptions, FallOptions, from_de_leva, run_body_level, thesis_subject  # the public face
 from hipfrac_core.body.impact import effective_mass, stiffness_damping, impact_response, log_decrement_fit, KC_SOURCES
 from hipfrac_core.body.empirical import kroonenberg_force_n, yoshikawa_force_n, regression_force_n
 from hipfrac_core.cohort.synthetic import generate_subjects
@@ -894,9 +887,8 @@ def nb_06_cohort_study():
 import tempfile
 from pathlib import Path
 from IPython.display import Image, display
+from hipfrac_core import load_results, read_manifest, run_cohort  # the public face
 from hipfrac_core.cohort.synthetic_images import make_synthetic_cohort
-from hipfrac_core.cohort.manifest import read_manifest
-from hipfrac_core.cohort.runner import run_cohort, load_results
 from hipfrac_core.cohort import tables
 from hipfrac_core.cohort.summary import fri_vs_bmi_png, force_by_bmi_png, roc_png
 
@@ -1004,11 +996,9 @@ def nb_07_fall_ensemble():
         rather than measured frequencies, and no FRI threshold has been established (Section 7.2).
         """),
         code(SETUP + """
-from hipfrac_core.assessment import assess
-from hipfrac_core.demo import demo_patient
+from hipfrac_core import assess, demo_patient, ROI_NAMES  # the public face
 from hipfrac_core.ensemble import (COMPONENTS, EnsembleContext, FallPrior, rank_correlations, run_ensemble,
                                    sobol_indices)
-from hipfrac_core.femur.geometry import ROI_NAMES
 
 a = assess(demo_patient())          # the demo patient: whole-body and hip DXA phantoms
 ctx = EnsembleContext(a)            # body, single fall and FE unit solutions, built once
@@ -1163,14 +1153,11 @@ def nb_08_segmentation_qa():
 import tempfile
 from pathlib import Path
 
-from hipfrac_core.imaging import load_image
-from hipfrac_core.phantoms.hip import make_hip_phantom
-from hipfrac_core.phantoms.io import write_dicom
+from hipfrac_core import load_image, make_hip_phantom, Store, write_dicom  # the public face
 from hipfrac_core.pipeline import segment_stage
 from hipfrac_core.qa.agreement import icc_2_1, quantity_agreement, reviewer_tables
 from hipfrac_core.qa.flags import flag_segmentation
 from hipfrac_core.qa.measure import QUANTITIES, reference_load_dict, review_measurements
-from hipfrac_core.store import Store
 
 tmp = tempfile.TemporaryDirectory(prefix="hipfrac-qa-")   # removed when the kernel stops
 work = Path(tmp.name)
