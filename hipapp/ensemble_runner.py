@@ -236,7 +236,7 @@ class EnsembleRunner:
             if background and self._in_process():
                 try:
                     return ensemble_pool().submit(ensemble_of, a, n).result()
-                except (HipfracError, ValueError):
+                except HipfracError:  # the case's refusal, from the process: said as such
                     raise
                 except Exception as exc:  # the process died or could not take the job: here instead
                     log.warning("hipapp: the ensemble process failed (%s); computing in this process", exc)
@@ -260,7 +260,7 @@ class EnsembleRunner:
                         return self._status
                     self._publish(EnsembleStatus("preview", job.n, pre, pre_drivers, h, None, time.perf_counter() - t0))
                 record, drivers = self._compute(a, job.n, background=background)
-        except (HipfracError, ValueError) as exc:
+        except HipfracError as exc:  # a refusal; any other error (a plain ValueError too) is a bug, below
             status = EnsembleStatus("failed", job.n, case_hash=h, message=refusal_text(exc))
         except Exception as exc:  # a bug in hipfrac: logged, and said to be one
             status = EnsembleStatus("failed", job.n, case_hash=h,

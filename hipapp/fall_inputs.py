@@ -28,7 +28,7 @@ from hipfrac_core.body.torques import fit_polynomial_trajectory, read_recording
 from hipfrac_core.errors import HipfracError, InputError
 from hipfrac_core.report.fall_conditions import fall_conditions, is_standard_fall
 
-from .words import MAX_RECORDING_BYTES
+from .words import MAX_RECORDING_BYTES, checked_upload
 
 __all__ = ["FallInputs", "FallRecording", "FALL_INPUTS", "fall_conditions", "is_standard_fall"]
 
@@ -136,14 +136,7 @@ class FallInputs(param.Parameterized):
             message, naming the file, is kept).
         """
         name = str(filename or "recording.csv")
-        if data is None or len(data) == 0:
-            raise InputError(f"the recording file {name!r} is empty")
-        if len(data) > MAX_RECORDING_BYTES:
-            raise InputError(
-                f"the recording file {name!r} is {len(data) / 2**20:.1f} MB; "
-                f"the limit is {MAX_RECORDING_BYTES / 2**20:.0f} MB"
-            )
-        data = bytes(data)
+        data = checked_upload(data, name, "recording", MAX_RECORDING_BYTES)
         # The core reads a path: a private temporary copy, whose path is put
         # back to the user's file name in messages.
         with tempfile.TemporaryDirectory(prefix="hipapp-recording-") as tmp:

@@ -22,7 +22,7 @@ from hipfrac_core.limits import RANGES
 from hipfrac_core.patient import Patient
 from hipfrac_core.store.visits import dicom_patient_id
 
-from .words import IMAGE_KINDS, MAX_UPLOAD_BYTES
+from .words import IMAGE_KINDS, MAX_UPLOAD_BYTES, checked_upload
 
 __all__ = ["PatientInputs", "PATIENT_DATA", "STT_RANGE_MM"]
 
@@ -159,14 +159,7 @@ class PatientInputs(param.Parameterized):
         """
         label = self._kind_label(kind)
         name = str(filename or "upload")
-        if data is None or len(data) == 0:
-            raise InputError(f"the {label} file {name!r} is empty")
-        if len(data) > MAX_UPLOAD_BYTES:
-            raise InputError(
-                f"the {label} file {name!r} is {len(data) / 2**20:.1f} MB; "
-                f"the limit is {MAX_UPLOAD_BYTES / 2**20:.0f} MB"
-            )
-        origin = _Origin("upload", name, data=bytes(data))
+        origin = _Origin("upload", name, data=checked_upload(data, name, label, MAX_UPLOAD_BYTES))
         # identifiers are chosen per patient: another patient's scan is read de-identified (the choice resets)
         ids = bool(self.include_identifiers and self.same_patient)
         try:

@@ -14,9 +14,9 @@ import types
 from typing import Any, Callable
 
 from hipfrac_core.body.fall import THESIS_INITIAL_CONDITIONS
-from hipfrac_core.errors import HipfracError
+from hipfrac_core.errors import HipfracError, InputError
 
-__all__ = ["MAX_UPLOAD_BYTES", "MAX_RECORDING_BYTES", "STEPS", "THESIS_FALL_DEFAULTS", "INTERNAL_ERROR",
+__all__ = ["MAX_UPLOAD_BYTES", "MAX_RECORDING_BYTES", "checked_upload", "STEPS", "THESIS_FALL_DEFAULTS", "INTERNAL_ERROR",
            "IMAGE_KINDS", "COMPUTING", "plain_words", "refusal_text", "internal_error", "StepOutcome",
            "run_step", "needs"]
 
@@ -29,6 +29,16 @@ MAX_UPLOAD_BYTES = 64 * 1024 * 1024
 #: Largest accepted torque recording: a 200 frames/s marker CSV of a 2 s
 #: fall is ~50 kB, so 8 MB refuses a wrong file without limiting real ones.
 MAX_RECORDING_BYTES = 8 * 1024 * 1024
+
+
+def checked_upload(data: bytes | None, name: str, label: str, limit: int) -> bytes:
+    """``data`` of the uploaded ``label`` file ``name`` as bytes, refused when empty or over ``limit`` bytes."""
+    if data is None or len(data) == 0:
+        raise InputError(f"the {label} file {name!r} is empty")
+    if len(data) > limit:
+        raise InputError(f"the {label} file {name!r} is {len(data) / 2**20:.1f} MB; "
+                         f"the limit is {limit / 2**20:.0f} MB")
+    return bytes(data)
 
 STEPS = ("patient", "contour", "fall", "animation", "stress", "report")
 

@@ -19,6 +19,7 @@ import sqlite3
 from pathlib import Path
 
 from sqlalchemy import URL, Engine, create_engine, event, make_url
+from sqlalchemy.exc import ArgumentError
 
 from hipfrac_core.errors import OutputError, StoreError
 
@@ -57,7 +58,7 @@ def safe_name(db: str | os.PathLike) -> str:
         return text
     try:
         return database_url(text).render_as_string(hide_password=True)
-    except Exception:  # a URL SQLAlchemy cannot parse: name its scheme only, never the rest
+    except (ArgumentError, OutputError, ValueError):  # a URL that cannot be parsed: its scheme only
         return text.split("://", 1)[0] + "://..."
 
 
@@ -74,7 +75,7 @@ def open_error(db: str | os.PathLike, exc: BaseException) -> str:
     if "://" in text:
         try:
             password = make_url(text).password
-        except Exception:
+        except (ArgumentError, ValueError):  # unparsable: safe_name shows its scheme only, nothing to scrub
             password = None
         if password:
             reason = reason.replace(str(password), "***")
