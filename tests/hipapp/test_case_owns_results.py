@@ -42,9 +42,8 @@ def _assert_nothing_of(app: App, a_hash: str, a_panes: dict[str, str]) -> None:
         assert getattr(ens, name).object != text, f"A's ensemble {name} is still shown"
     assert s.ensemble_status.case_hash != a_hash
     assert s.written is None and not app.views["report"].result.visible
-    for step, o in s.outcomes.items():  # every result the views read is the current case's, or none
-        if s.outcome(step) is not None:
-            assert o.case_hash == s.current_hash()
+    # the model itself holds nothing of A: every step's outcome was computed for B (or refused B's inputs)
+    assert all(o.case_hash != a_hash for o in s.outcomes.values()), {k: o.case_hash for k, o in s.outcomes.items()}
 
 
 def test_patient_b_never_shows_patient_a(phantom, tmp_path):
