@@ -17,12 +17,16 @@ import numpy as np
 from hipfrac_core.errors import InputError
 from hipfrac_core.io_utils import atomic_write_bytes
 
-__all__ = ["render_heatmap_png", "write_heatmap", "color_limits", "load_symbols", "COLOUR_RULE"]
+__all__ = ["render_heatmap_png", "heatmap_figure", "write_heatmap", "color_limits", "load_symbols", "COLOUR_RULE",
+           "ELEMENT_WORDS"]
 
 #: The colour-scale rule in words (captions of the GUI map and the report figure).
 COLOUR_RULE = "colour scale 0 to the 99th percentile of element stress; the maximum is marked"
 #: Region names as a reader says them.
 ROI_WORDS = {"neck": "neck", "intertrochanter": "intertrochanteric", "subtrochanter": "subtrochanteric"}
+
+#: The finite-element types as a reader says them (the report never shows "P1").
+ELEMENT_WORDS = {"p1": "linear triangles", "p2": "quadratic triangles"}
 
 _ROI_COLOURS = {"neck": "#1f77b4", "intertrochanter": "#2ca02c", "subtrochanter": "#9467bd"}
 
@@ -80,16 +84,51 @@ def load_symbols(fe) -> list[tuple]:
     return out
 
 
+def _overlaps(a, b, pad: float = 1.0) -> bool:
+    """Whether two display-space boxes (matplotlib Bbox, px) overlap by more than ``pad`` px."""
+    return min(a.x1, b.x1) - max(a.x0, b.x0) > pad and min(a.y1, b.y1) - max(a.y0, b.y0) > pad
+
+
+def _place_clear(ax, label, others: list) -> None:
+    """Move the annotation ``label``'s text to the first of a few offsets where it hides no other text.
+
+    The maximum's label used to sit 12 mm right of and above the maximum
+    whatever was there (on the demo patient: on "intertrochanteric").
+    """
+    renderer = ax.figure.canvas.get_renderer()
+    ax.apply_aspect()  # measure in the equal-aspect box the figure is drawn in
+    x, y = label.xy
+    for dx, dy in ((12, -12), (12, 12), (-12, -12), (-12, 12), (20, 0), (-20, 0), (0, 20), (0, -20)):
+        label.set_position((x + dx, y + dy))
+        label.set_horizontalalignment("left" if dx >= 0 else "right")
+        box = label.get_window_extent(renderer)
+        if not any(_overlaps(box, o.get_window_extent(renderer)) for o in others):
+            return
+
+
 def render_heatmap_png(fe_result, *, quantity: str = "von_mises", vmax_mpa: float | None = None,
-                       dpi: int = 120) -> bytes:
-    """PNG bytes of the heat map.
+                       dpi: int = 120, case_words: str | None = None) -> bytes:
+    """PNG bytes of the heat map (:func:`heatmap_figure`)."""
+    fig = heatmap_figure(fe_result, quantity=quantity, vmax_mpa=vmax_mpa, dpi=dpi, case_words=case_words)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", bbox_inches="tight")
+    return buf.getvalue()
+
+
+def heatmap_figure(fe_result, *, quantity: str = "von_mises", vmax_mpa: float | None = None,
+                   dpi: int = 120, case_words: str | None = None):
+    """The heat map as a matplotlib Figure (Agg canvas), axes in mm.
 
     ``quantity`` is "von_mises" (MPa) or "risk" (sigma_VM / sigma_y, the
-    integrand of Eq. 5.10, dimensionless).
+    integrand of Eq. 5.10, dimensionless).  ``case_words`` names the load
+    case in the title (default: the result's own case name).  The legend
+    sits below the axes, where it hides no bone, arrow or label, on a left
+    or a right hip alike.
     """
     import matplotlib
 
     matplotlib.use("Agg", force=False)
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
     from matplotlib.tri import Triangulation
 
@@ -101,13 +140,15 @@ def render_heatmap_png(fe_result, *, quantity: str = "von_mises", vmax_mpa: floa
         label = "von Mises stress (MPa)"
     elif quantity == "risk":
         c = np.asarray(fe_result.von_mises_pa) / np.asarray(fe_result.yield_stress_pa)
-        label = "sigma_VM / sigma_y (-)"
+        label = "von Mises / yield stress (-)"
     else:
         raise InputError(f"quantity must be 'von_mises' or 'risk', got {quantity!r}")
     _, p99, cmax = color_limits(c)
     vmax = p99 if vmax_mpa is None else float(vmax_mpa)
     fig = Figure(figsize=(5.0, 6.0), dpi=dpi)
+    FigureCanvasAgg(fig)
     ax = fig.add_subplot(1, 1, 1)
+    texts = []
     pc = ax.tripcolor(tri, facecolors=c, cmap="turbo", vmin=0.0, vmax=max(vmax, 1e-12), edgecolors="none")
     for name, poly in mesh.roi_polygons_m.items():
         if name == "whole":
@@ -118,27 +159,33 @@ def render_heatmap_png(fe_result, *, quantity: str = "von_mises", vmax_mpa: floa
         ax.plot(p[:, 0], p[:, 1], color=_ROI_COLOURS.get(name, "w"), lw=1.4, ls="--",
                 label=f"{ROI_WORDS.get(name, name)}: FRI {fe_result.fri[name]:.3g}")
         cx, cy = p[:-1].mean(axis=0)
-        ax.text(cx, cy, ROI_WORDS.get(name, name), fontsize=7, ha="center", va="center", color="white",
-                bbox=dict(boxstyle="round,pad=0.15", fc="black", alpha=0.45, lw=0))
+        texts.append(ax.text(cx, cy, ROI_WORDS.get(name, name), fontsize=7, ha="center", va="center",
+                             color="white", bbox=dict(boxstyle="round,pad=0.15", fc="black", alpha=0.45, lw=0)))
     extent = [xy.min(axis=0), xy.max(axis=0)]
     for kind, words, tail, head, pts in load_symbols(fe_result):
         if kind == "force":
             extent = [np.minimum(extent[0], tail), np.maximum(extent[1], tail)]
             ax.annotate("", xy=head, xytext=tail, arrowprops=dict(arrowstyle="-|>", lw=2.0, color="black"))
-            # the label runs from the tail towards the femur, never off the side of the axes
-            ax.text(tail[0], tail[1] - 1.5, words, fontsize=7, va="bottom",
-                    ha="right" if tail[0] > head[0] else "left")
+            # the label stands in two short lines centred over the arrow's tail, off the bone (the tail
+            # is 0.28 femur sizes away) and inside the axes (widened by half a label)
+            half = np.array([0.09 * float(np.ptp(xy, axis=0).max()), 0.0])
+            extent = [np.minimum(extent[0], tail - half), np.maximum(extent[1], tail + half)]
+            name, _, value = words.rpartition(" ")
+            name, _, newton = name.rpartition(" ")
+            texts.append(ax.text(float(tail[0]), float(tail[1]) - 2.0, f"{name}\n{newton} {value}", fontsize=7,
+                                 va="bottom", ha="center", linespacing=1.0))
         else:
             order = np.argsort(pts[:, 0] + pts[:, 1] * 1e-3)
             ax.plot(pts[order, 0], pts[order, 1], ls=":", lw=2.5, color="0.35")
             at = pts.mean(axis=0) + (np.array([0.0, 2.0]) if "distal" in words else np.array([0.0, -2.0]))
-            ax.text(float(at[0]), float(at[1]), words, fontsize=7, ha="center",
-                    va="top" if "distal" in words else "bottom", color="0.2")
+            texts.append(ax.text(float(at[0]), float(at[1]), words, fontsize=7, ha="center",
+                                 va="top" if "distal" in words else "bottom", color="0.2"))
     loc = getattr(fe_result, "max_von_mises_location_px", None)
+    peak = None
     if loc is not None and quantity == "von_mises":
         m = np.asarray(loc, float) * float(mesh.spacing_mm)
-        ax.annotate(f"max {cmax:.1f} MPa", xy=m, xytext=(m[0] + 12.0, m[1] - 12.0), fontsize=7,
-                    arrowprops=dict(arrowstyle="->", color="magenta", lw=1.2), color="magenta")
+        peak = ax.annotate(f"max {cmax:.1f} MPa", xy=m, xytext=(m[0] + 12.0, m[1] - 12.0), fontsize=7,
+                           arrowprops=dict(arrowstyle="->", color="magenta", lw=1.2), color="magenta")
     pad = 4.0  # mm around the femur and the arrow tails, so every label stays inside the axes
     ax.set_xlim(extent[0][0] - pad, extent[1][0] + pad)
     ax.set_ylim(extent[0][1] - pad, extent[1][1] + 3 * pad)
@@ -147,14 +194,17 @@ def render_heatmap_png(fe_result, *, quantity: str = "von_mises", vmax_mpa: floa
     ax.set_xlabel("x (mm)")
     ax.set_ylabel("y (mm)")
     rule = f"\n{COLOUR_RULE}" if vmax_mpa is None else ""
-    ax.set_title(f"{fe_result.case}, {fe_result.element.upper()}: max {fe_result.max_von_mises_mpa:.1f} MPa,"
-                 f" whole FRI {fe_result.fri['whole']:.3g}{rule}", fontsize=8)
-    ax.legend(loc="upper right", fontsize=7, framealpha=0.8)
-    cb = fig.colorbar(pc, ax=ax, shrink=0.7, pad=0.03, extend="max" if cmax > vmax else "neither")
+    case = case_words or str(fe_result.case).replace("_", "-")
+    element = ELEMENT_WORDS.get(str(fe_result.element).lower(), str(fe_result.element))
+    ax.set_title(f"{case} ({element}): max {fe_result.max_von_mises_mpa:.1f} MPa,"
+                 f" whole-femur FRI {fe_result.fri['whole']:.3g}{rule}", fontsize=8)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=2, fontsize=7, frameon=False)
+    # the colour bar lives in the axes' own frame, so it follows the equal-aspect box and stays clear of the title
+    cb = fig.colorbar(pc, cax=ax.inset_axes((1.04, 0.12, 0.045, 0.76)), extend="max" if cmax > vmax else "neither")
     cb.set_label(label, fontsize=8)
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", bbox_inches="tight")
-    return buf.getvalue()
+    if peak is not None:
+        _place_clear(ax, peak, texts)
+    return fig
 
 
 def write_heatmap(fe_result, path, **kw):

@@ -30,7 +30,7 @@ from hipfrac_core.femur.geometry import FemurGeometry
 from hipfrac_core.imaging.image import DXAImage
 from hipfrac_core.io_utils import atomic_write_bytes
 
-__all__ = ["render_overlay", "write_overlay", "COLORS"]
+__all__ = ["render_overlay", "write_overlay", "COLORS", "LEGEND"]
 
 #: RGB colours of the overlay elements.
 COLORS = {
@@ -45,6 +45,20 @@ COLORS = {
     "trochanter": (255, 0, 0),
     "head_surface": (255, 140, 0),
     "distal": (255, 255, 255),
+}
+#: What each colour of the overlay shows, in a reader's words (the report's legend), in drawing order.
+LEGEND = {
+    "contour": "femur outline",
+    "head": "femoral-head circle and centre",
+    "neck_axis": "neck axis",
+    "shaft_axis": "shaft axis",
+    "section": "neck, intertrochanteric and subtrochanteric sections",
+    "neck": "neck region",
+    "intertrochanter": "intertrochanteric region",
+    "subtrochanter": "subtrochanteric region",
+    "trochanter": "impact surface (greater trochanter)",
+    "head_surface": "joint-force surface (femoral head)",
+    "distal": "fixed distal cut of the shaft",
 }
 _SHIFT = 4  # sub-pixel bits for cv2 drawing
 

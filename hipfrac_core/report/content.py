@@ -22,6 +22,7 @@ from hipfrac_core.report.fall_conditions import (
     the_single_fall,
 )
 from hipfrac_core.report.figures import CASE_LABELS, ENSEMBLE_CASE_LABELS, ROI_LABELS
+from hipfrac_core.report.wording import corrections_words, fe_options_words
 
 __all__ = ["FRI_MEANING", "TREATMENT_THRESHOLD", "LIMITATIONS", "patient_rows", "fri_rows", "load_rows",
            "user_warnings", "head_method", "bmd_rows", "provenance_rows", "fmt", "ENSEMBLE_TITLE", "ENSEMBLE_CAVEAT", "ENSEMBLE_FIGURE_CAPTION",
@@ -175,11 +176,8 @@ def provenance_rows(rep: dict) -> list[list[str]]:
             rows.append([f"{k.replace('_', '-')} image", f"sha256 {v['sha256'][:16]}..., {v['format']}, "
                                                          f"{fmt(v['spacing_mm'], 3)} mm/pixel ({v['spacing_source']})"])
     opts = rep.get("options", {})
-    rows.append(["FE options", f"element {opts.get('fe_element')}, max element area "
-                               f"{opts.get('fe_max_area_mm2') or 'default'} mm^2, yield law "
-                               f"{opts.get('yield_law') or 'default'}"])
-    corr = rep.get("corrections") or []
-    rows.append(["Manual corrections", "; ".join(f"{c['kind']} = {c['value']}" for c in corr) or "none"])
+    rows.append(["Finite elements", fe_options_words(opts)])
+    rows.append(["Manual corrections", corrections_words(rep.get("corrections"))])
     return rows
 
 

@@ -20,8 +20,6 @@ from __future__ import annotations
 
 import datetime as dt
 import io
-import tempfile
-from pathlib import Path
 
 import numpy as np
 
@@ -143,16 +141,13 @@ def pad_to_aspect(rgb: np.ndarray, aspect: float) -> tuple[np.ndarray, tuple[int
 
 
 def heatmap_png(assessment, case: str = "subject_specific") -> bytes | None:
-    """Von Mises stress map (MPa colour bar) of one FE case (D's write_heatmap), or None."""
+    """Von Mises stress map (MPa colour bar) of one FE case (D's render_heatmap_png), or None."""
     fe = (assessment.fe or {}).get(case)
     if fe is None:
         return None
-    from hipfrac_core.femur.heatmap import write_heatmap
+    from hipfrac_core.femur.heatmap import render_heatmap_png
 
-    with tempfile.TemporaryDirectory() as tmp:
-        p = Path(tmp) / "heatmap.png"
-        write_heatmap(fe, p)
-        return p.read_bytes()
+    return render_heatmap_png(fe, case_words=CASE_LABELS.get(case))
 
 
 def force_history_png(record: dict) -> bytes | None:

@@ -36,13 +36,44 @@ def _image(png: bytes | None, width_pt: float, styles):
     return Image(io.BytesIO(png), width=width_pt, height=width_pt * h / w)
 
 
+#: Table cell padding of reportlab's default TableStyle (pt, each side).
+_CELL_PAD_PT = 6.0
+
+
+def _cell_style(font_size: float, *, bold: bool = False):
+    from reportlab.lib.styles import ParagraphStyle
+
+    return ParagraphStyle(f"cell{font_size}{bold}", fontName="Helvetica-Bold" if bold else "Helvetica",
+                          fontSize=font_size, leading=font_size * 1.2)
+
+
+def _fit_cell(c, width_pt: float, font_size: float, *, bold: bool = False):
+    """``c`` as drawn in a column ``width_pt`` wide: a plain string when it fits, else a wrapping Paragraph.
+
+    Measured with the font itself, not counted in characters: a 33-character
+    label in a narrow column overflows into the next cell otherwise.
+    """
+    from reportlab.pdfbase.pdfmetrics import stringWidth
+    from reportlab.platypus import Paragraph
+
+    if not isinstance(c, str):
+        return str(c) if isinstance(c, (int, float)) else c
+    font = "Helvetica-Bold" if bold else "Helvetica"
+    if stringWidth(c, font, font_size) + 2 * _CELL_PAD_PT <= width_pt:
+        return c
+    # wrapped cells a half point smaller, as the report has always set them: a header such as
+    # "Neck aBMD (g/cm^2)" then still fits its column on one line
+    return Paragraph(escape(c), _cell_style(font_size - 0.5, bold=bold))
+
+
 def _table(rows, col_widths, *, header: bool = False, font_size: float = 8):
+    """A gridded table of ``rows`` in columns ``col_widths`` (pt); text that would overflow its cell wraps."""
     from reportlab.lib import colors
     from reportlab.platypus import Table, TableStyle
 
-    # plain strings are drawn as-is by Table (no markup); Paragraph cells wrap
-    t = Table([[c if not isinstance(c, (int, float)) else str(c) for c in r] for r in rows], colWidths=col_widths,
-              repeatRows=1 if header else 0)
+    cells = [[_fit_cell(c, w, font_size, bold=header and i == 0) for c, w in zip(r, col_widths)]
+             for i, r in enumerate(rows)]
+    t = Table(cells, colWidths=col_widths, repeatRows=1 if header else 0)
     style = [("FONT", (0, 0), (-1, -1), "Helvetica", font_size),
              ("GRID", (0, 0), (-1, -1), 0.25, colors.grey),
              ("VALIGN", (0, 0), (-1, -1), "TOP"),
@@ -54,17 +85,31 @@ def _table(rows, col_widths, *, header: bool = False, font_size: float = 8):
     return t
 
 
-def _wrap_rows(rows, styles, *, limit: int = 38, header: bool = False):
-    """Long cells (and header cells) as Paragraphs so they wrap inside the column."""
-    from reportlab.platypus import Paragraph
+def _overlay_legend(width_pt: float):
+    """The colour key of the hip-image overlay (page 1): a swatch and its words per colour, two columns."""
+    from reportlab.lib import colors
+    from reportlab.platypus import Table, TableStyle
 
-    out = []
-    for i, r in enumerate(rows):
-        if header and i == 0:
-            out.append([Paragraph(f"<b>{escape(str(c))}</b>", styles["Cell"]) for c in r])
-        else:
-            out.append([Paragraph(escape(str(c)), styles["Cell"]) if len(str(c)) > limit else c for c in r])
-    return out
+    from hipfrac_core.femur.overlay import COLORS, LEGEND
+
+    keys = list(LEGEND)
+    half = (len(keys) + 1) // 2
+    col_w = [8, width_pt / 2 - 8] * 2
+    rows, style = [], [("FONT", (0, 0), (-1, -1), "Helvetica", 6.5), ("VALIGN", (0, 0), (-1, -1), "MIDDLE"),
+                       ("TOPPADDING", (0, 0), (-1, -1), 0.5), ("BOTTOMPADDING", (0, 0), (-1, -1), 0.5),
+                       ("LEFTPADDING", (0, 0), (-1, -1), 2), ("RIGHTPADDING", (0, 0), (-1, -1), 2)]
+    for i in range(half):
+        row = []
+        for j, k in enumerate((keys[i], keys[i + half] if i + half < len(keys) else None)):
+            row += ["", _fit_cell(LEGEND[k], col_w[1], 6.5) if k else ""]
+            if k:
+                r, g, b = COLORS[k]
+                style += [("BACKGROUND", (2 * j, i), (2 * j, i), colors.Color(r / 255, g / 255, b / 255)),
+                          ("BOX", (2 * j, i), (2 * j, i), 0.25, colors.grey)]
+        rows.append(row)
+    t = Table(rows, colWidths=col_w)
+    t.setStyle(TableStyle(style))
+    return t
 
 
 def _ensemble_story(rep: dict, figures: dict, styles, W: float, P) -> list:
@@ -80,21 +125,21 @@ def _ensemble_story(rep: dict, figures: dict, styles, W: float, P) -> list:
                 P(C.ensemble_figure_caption(C.is_standard(rep)), "Small")]
     widths = [30 * mm, 44 * mm, 18 * mm, 27 * mm, 30 * mm]
     widths.append(W - sum(widths))
-    out += [Spacer(1, 3), _table(_wrap_rows(er, styles, limit=16, header=True), widths, header=True), Spacer(1, 3),
-            _table(_wrap_rows(C.prior_rows(rep), styles, limit=36, header=True), [70 * mm, W - 70 * mm],
+    out += [Spacer(1, 3), _table(er, widths, header=True), Spacer(1, 3),
+            _table(C.prior_rows(rep), [70 * mm, W - 70 * mm],
                    header=True)]
     note = C.sensitivity_note(rep)
     if note:
         out += [Spacer(1, 3), P(note)]
         sr = C.sensitivity_rows(rep)
         if len(sr) > 1:
-            out.append(_table(_wrap_rows(sr, styles, limit=60, header=True), [90 * mm, 35 * mm, 45 * mm],
+            out.append(_table(sr, [90 * mm, 35 * mm, 45 * mm],
                               header=True))
     ur = C.uncertainty_rows(rep)
     if len(ur) > 1:
         out += [Spacer(1, 3), P("Effect of measurement errors: the median femoral-neck FRI over the simulated falls "
                                 "(subject-specific load case) with each measured input moved by its typical error.")]
-        out.append(_table(_wrap_rows(ur, styles, limit=30, header=True), [60 * mm, 28 * mm, 34 * mm, 24 * mm, 24 * mm],
+        out.append(_table(ur, [60 * mm, 28 * mm, 34 * mm, 24 * mm, 24 * mm],
                           header=True))
     return out
 
@@ -108,7 +153,7 @@ def _trend_story(rep: dict, figures: dict, styles, W: float, P) -> list:
     if figures.get("trend"):
         out += [_image(figures["trend"], 110 * mm, styles), P(T.TREND_FIGURE_CAPTION, "Small")]
     widths = [26 * mm, 32 * mm, 24 * mm, 24 * mm, 28 * mm, 22 * mm]
-    out += [Spacer(1, 3), _table(_wrap_rows(T.trend_rows(rep), styles, header=True), widths, header=True)]
+    out += [Spacer(1, 3), _table(T.trend_rows(rep), widths, header=True)]
     return [KeepTogether(out)]
 
 
@@ -140,23 +185,26 @@ def build_pdf(rep: dict, figures: dict) -> bytes:
         story.append(P(f"ASSESSMENT INCOMPLETE - failed step: {status.get('failed_step')}: {status.get('reason')}"))
     story += [Paragraph("Patient", styles["H2"]),
               Table([[_table(C.patient_rows(rep), [45 * mm, 45 * mm]),
-                      _table(_wrap_rows(C.bmd_rows(rep)[:4], styles), [40 * mm, 50 * mm])]],
+                      _table(C.bmd_rows(rep)[:4], [40 * mm, 50 * mm])]],
                     colWidths=[W / 2, W / 2], style=[("VALIGN", (0, 0), (-1, -1), "TOP")]),
               Paragraph("Hip image and von Mises stress", styles["H2"]),
+              # the left image's colour key sits under the (shorter) heat map, so page 1 keeps its length
               Table([[_image(figures.get("overlay"), W / 2 - 4 * mm, styles),
-                      _image(figures.get("heatmap"), W / 2 - 4 * mm, styles)]],
+                      [_image(figures.get("heatmap"), W / 2 - 4 * mm, styles)]
+                      + ([Spacer(1, 3), P("Colours of the left image:", "Small"), _overlay_legend(W / 2 - 4 * mm)]
+                         if figures.get("overlay") else [])]],
                     colWidths=[W / 2, W / 2], style=[("VALIGN", (0, 0), (-1, -1), "TOP")]),
               P("Left: contour, femoral-head circle, neck and shaft axes and the regions of interest. "
                 "Right: von Mises stress (MPa) in the subject-specific load case.", "Small"),
               Paragraph("Fracture Risk Index (FRI) per region", styles["H2"])]
     fr = C.fri_rows(rep)
     ncol = max(len(fr[0]) - 1, 1)
-    story += [_table(_wrap_rows(fr, styles, header=True), [38 * mm] + [(W - 38 * mm) / ncol] * ncol, header=True),
+    story += [_table(fr, [38 * mm] + [(W - 38 * mm) / ncol] * ncol, header=True),
               Spacer(1, 3), P("What FRI > 1 means: " + C.FRI_MEANING), P(C.TREATMENT_THRESHOLD)]
     # page 2: the fall the results are for, beside the FRI by region; then the loads of that fall
     fall_w = W - 90 * mm if figures.get("fri_bars") else W
     fall = [Paragraph(escape(C.FALL_CONDITIONS_TITLE), styles["H2"]), P(C.fall_conditions_heading(rep) + ".", "Small"),
-            _table(_wrap_rows(C.fall_condition_rows(rep), styles, limit=12, header=True),
+            _table(C.fall_condition_rows(rep),
                    [30 * mm, fall_w - 32 * mm], header=True)]
     if figures.get("fri_bars"):
         story += [PageBreak(),
@@ -180,7 +228,7 @@ def build_pdf(rep: dict, figures: dict) -> bytes:
     story += [KeepTogether([Paragraph("Limitations of the model (thesis Section 6.6)", styles["H2"])]
                            + [P(f"- {t}", "Small") for t in C.LIMITATIONS]),
               Paragraph("Method and software", styles["H2"]),
-              _table(_wrap_rows(C.provenance_rows(rep) + C.bmd_rows(rep)[4:], styles, limit=90),
+              _table(C.provenance_rows(rep) + C.bmd_rows(rep)[4:],
                      [35 * mm, W - 35 * mm])]
     doc.build(story)
     return buf.getvalue()
