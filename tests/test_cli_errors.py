@@ -252,3 +252,17 @@ def test_a_value_error_deep_in_a_phantom_is_a_bug(tmp_path, monkeypatch, capsys)
     rc = main(["phantom", "hip", "--out", str(tmp_path / "h.dcm")])
     err = capsys.readouterr().err
     assert rc == 1 and "Traceback" in err and err.strip().splitlines()[-1] == BUG_LINE
+
+
+def test_an_uncalibrated_hip_names_the_flags_only_on_the_command_line(tmp_path, capsys):
+    """The core says what to give in words; the command line adds the flags that give it."""
+    from hipfrac_core.femur.calibration import NOT_CALIBRATED
+
+    hip = make_hip_phantom(seed=2, side="left").image
+    rel = DXAImage.from_array(hip.pixels / hip.pixels.max(), spacing_mm=hip.spacing_mm, intensity="relative")
+    path = write_dicom(rel, tmp_path / "relative.dcm")
+    code = main(["fe", str(path), "--impact-force", "3000", "--case", "fixed-head"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1, err
+    assert "not calibrated" in err[0] and "--neck-abmd" in err[0] and "--calibration SLOPE,INTERCEPT" in err[0]
+    assert "--" not in NOT_CALIBRATED and "_" not in NOT_CALIBRATED and "=" not in NOT_CALIBRATED

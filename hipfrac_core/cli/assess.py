@@ -27,7 +27,14 @@ from __future__ import annotations
 
 import argparse
 
-from hipfrac_core.cli.common import emit_json, load_cli_image, parse_head_circle, positive_number, stt_option_m
+from hipfrac_core.cli.common import (
+    emit_json,
+    load_cli_image,
+    parse_head_circle,
+    positive_number,
+    stt_option_m,
+    with_cli_hint,
+)
 from hipfrac_core.errors import InputError
 
 __all__ = ["register", "run", "add_option_arguments", "options_from_args", "assess_and_report",
@@ -195,7 +202,7 @@ def assess_and_report(patient, *, options, corrections, out, include_identifiers
     for w in run.warnings:
         print(f"warning: {w}", file=sys.stderr)
     if not a:
-        print(f"assessment incomplete: {a.failed_step}: {a.reason}", file=sys.stderr)
+        print(f"assessment incomplete: {a.failed_step}: {with_cli_hint(str(a.reason))}", file=sys.stderr)
     return 0 if run else 1
 
 

@@ -19,7 +19,7 @@ from typing import Any
 
 from hipfrac_core.errors import ImageError, InputError
 
-__all__ = ["emit_json", "fail", "os_error_message", "parse_floats", "parse_head_circle", "positive_number",
+__all__ = ["emit_json", "fail", "with_cli_hint", "os_error_message", "parse_floats", "parse_head_circle", "positive_number",
            "non_negative_number", "stt_option_m", "mm_option_m", "load_cli_image", "add_output_options"]
 
 
@@ -31,11 +31,26 @@ def emit_json(obj: Any) -> None:
     sys.stdout.flush()
 
 
+def with_cli_hint(message: str) -> str:
+    """``message`` with the command-line options that answer it, where the core's words name none.
+
+    The core says what to give in words (the GUI and the report show that);
+    only here is it known that the answer is a flag.
+    """
+    from hipfrac_core.femur.calibration import NOT_CALIBRATED  # only on a refusal: --help stays light
+
+    if NOT_CALIBRATED in message:
+        return message + " (on the command line: --neck-abmd G_PER_CM2 or --calibration SLOPE,INTERCEPT)"
+    return message
+
+
 def fail(message: str, *, as_json: bool = False, code: int = 2) -> int:
     """Report a user error: one line on stderr, and with ``as_json`` also ``{"ok": false, "error": ...}`` on stdout.
 
-    Returns ``code`` (the exit code).
+    Returns ``code`` (the exit code).  The message gains its command-line
+    options (:func:`with_cli_hint`).
     """
+    message = with_cli_hint(message)
     if as_json:
         emit_json({"ok": False, "error": message})
     print(f"hipfrac: error: {message}", file=sys.stderr)

@@ -128,8 +128,11 @@ class CohortRun:
 
 def _error_result(row: ManifestRow, e: BaseException, *, run_token: str, elapsed_s: float | None,
                   tb: str | None) -> dict:
-    return {"status": "error", "error": f"{type(e).__name__}: {e}",
-            "error_kind": "refused" if isinstance(e, _REFUSALS) else "bug", "traceback": tb, "row": {},
+    refused = isinstance(e, _REFUSALS)
+    # a refusal is the core's one line for a reader; only a bug names its exception class
+    error = str(e) if refused else f"internal error (a bug in hipfrac): {type(e).__name__}: {e}"
+    return {"status": "error", "error": error,
+            "error_kind": "refused" if refused else "bug", "traceback": tb, "row": {},
             "record": None, "patient_id": row.patient_id, "elapsed_s": elapsed_s, "run_token": run_token,
             "manifest": row.to_dict()}
 

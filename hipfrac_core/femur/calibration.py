@@ -27,7 +27,13 @@ from hipfrac_core.errors import CalibrationError
 from hipfrac_core.femur.geometry import FemurGeometry
 from hipfrac_core.imaging.image import DXAImage
 
-__all__ = ["CalibrationError", "Calibration", "ABMDMap", "calibrate", "abmd_map", "neck_pixels"]
+__all__ = ["NOT_CALIBRATED", "CalibrationError", "Calibration", "ABMDMap", "calibrate", "abmd_map", "neck_pixels"]
+
+#: The refusal of an uncalibrated image, in a reader's words (the GUI and the report show it as it is;
+#: the command line adds its own options, see :func:`hipfrac_core.cli.common.with_cli_hint`).
+NOT_CALIBRATED = ("the hip image is not calibrated (its pixels are relative values, not areal BMD in g/cm^2): "
+                  "give the femoral-neck aBMD from the scanner's report, or a linear calibration "
+                  "(slope and intercept, in g/cm^2 per pixel value)")
 
 
 
@@ -130,11 +136,7 @@ def calibrate(image: DXAImage, geometry: FemurGeometry, *, neck_abmd_g_cm2: floa
                            f"neck aBMD {v:g} g/cm^2", neck_abmd_g_cm2=v)
     if image.intensity == "areal_bmd_g_cm2":
         return Calibration("calibrated-image", 1.0, 0.0, "image pixels are calibrated areal BMD in g/cm^2")
-    raise CalibrationError(
-        f"the hip image is not calibrated (intensity {image.intensity!r}); provide the femoral-neck aBMD "
-        "from the DXA report (neck_abmd_g_cm2=..., CLI --neck-abmd G) or a linear calibration "
-        "(calibration=(slope, intercept), CLI --calibration SLOPE,INTERCEPT)"
-    )
+    raise CalibrationError(NOT_CALIBRATED)
 
 
 def abmd_map(image: DXAImage, geometry: FemurGeometry, *, neck_abmd_g_cm2: float | None = None,

@@ -184,3 +184,21 @@ def test_options_belong_to_the_default_function(tmp_path):
 
     with pytest.raises(TypeError, match="custom func carries its own"):
         run_cohort(_rows(1), tmp_path, func=bmi_func, options=AssessOptions(), progress=False)
+
+
+def _refuse_or_break(row):
+    from hipfrac_core.errors import AssessmentFailed
+
+    if row.patient_id == "P001":
+        raise AssessmentFailed("segmentation failed: the femoral head was not found")
+    raise KeyError("stage")  # a coding bug
+
+
+def test_a_refusal_reads_as_words_and_only_a_bug_names_its_exception(tmp_path):
+    """results.csv holds the core's sentence for a refused patient, not "AssessmentFailed: ..." (issue 20)."""
+    res = run_cohort(_rows(3), tmp_path, func=_refuse_or_break, workers=0, progress=False)
+    df = res.table.set_index("patient_id")
+    assert df.loc["P001", "error"] == "segmentation failed: the femoral head was not found"
+    assert df.loc["P001", "error_kind"] == "refused"
+    assert df.loc["P002", "error"].startswith("internal error (a bug in hipfrac): KeyError")
+    assert "AssessmentFailed" not in (tmp_path / "results.csv").read_text()

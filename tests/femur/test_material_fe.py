@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import functools
 import os
+import re
 import sys
 
 import numpy as np
@@ -76,8 +77,10 @@ def test_calibrated_image_needs_nothing():
 
 def test_uncalibrated_image_is_refused_with_what_to_provide():
     img, g = fixture(calibrated=False)
-    with pytest.raises(CalibrationError, match=r"not calibrated .*neck aBMD.*--neck-abmd.*--calibration SLOPE,INTERCEPT"):
+    with pytest.raises(CalibrationError, match=r"not calibrated .*neck aBMD.*linear calibration") as e:
         calibrate(img, g)
+    # in words: no Python names, assignments or command-line flags (the CLI adds its own, see test_cli_errors)
+    assert not re.search(r"\w_\w|=|--|\(slope, intercept\)|'relative'", str(e.value))
 
 
 def test_neck_abmd_scaling_reproduces_the_reported_neck_value():
