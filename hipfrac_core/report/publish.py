@@ -343,6 +343,20 @@ def _swap_absent(staging: Path, target: Path) -> bool:
     return True
 
 
+def _names_staging(e: OSError, parent: Path) -> bool:
+    """Whether the OSError ``e`` names a path in a staging folder of ``parent`` (either of its file names)."""
+    for f in (e.filename, e.filename2):
+        if f is None:
+            continue
+        try:
+            rel = Path(os.fsdecode(f)).relative_to(parent)
+        except ValueError:
+            continue
+        if rel.parts and is_staging_name(rel.parts[0]):
+            return True
+    return False
+
+
 def publish_folder(out_dir, files: Mapping[str, bytes], *, recognise: Recognise, owned_names: Collection[str],
                    expected: str) -> dict[str, Path]:
     """Make ``files`` (name -> bytes) the whole contents of ``out_dir``, atomically as a set.
@@ -405,11 +419,14 @@ def publish_folder(out_dir, files: Mapping[str, bytes], *, recognise: Recognise,
         else:
             raise _refuse(target.shown, "keeps changing while the report is written; nothing was published")
         _fsync_dir(path.parent)
-    except BaseException:  # any interruption: remove only our own staged files, then re-raise it unchanged
+    except BaseException as e:  # any interruption: remove only our own staged files, then re-raise it
         # before the swap the staging folder holds our staged files (also after a swap back); after
         # the swap, the earlier set -- under the staging name, or a second one in the rename fallback
         for leftover in {staging} if old is None else {staging, old}:
             _remove_ours(leftover, owned)
+        if isinstance(e, OSError) and _names_staging(e, path.parent):
+            # the hidden staging name is ours, not the user's: name the folder they asked for
+            raise OSError(e.errno, e.strerror, target.shown) from e
         raise
     if old is not None:
         _remove_ours(old, owned)

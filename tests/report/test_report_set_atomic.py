@@ -480,3 +480,16 @@ def test_leftovers_of_a_crash_are_removed_and_never_read_as_a_report(b_assessmen
     assert os.listdir(alive) == ["report.json"]
     assert os.listdir(users) == ["mine.txt"]  # what is not ours stays
     assert _assert_complete_set(tmp_path / "out", {b_assessment.case_hash})
+
+
+def test_a_failed_write_names_the_folder_asked_for_not_the_staging_folder(b_assessment, tmp_path, monkeypatch):
+    """A full disk while staging names ``out``; the hidden staging name never reaches the user (issue 20)."""
+    def full(staging, name, data):
+        raise OSError(errno.ENOSPC, "No space left on device", str(Path(staging) / name))
+
+    monkeypatch.setattr(publish, "_write_staged", full)
+    with pytest.raises(OSError) as e:
+        report.write_report(b_assessment, tmp_path / "out")
+    assert e.value.errno == errno.ENOSPC and "staging" not in str(e.value)
+    assert Path(e.value.filename).name == "out"
+    assert os.listdir(tmp_path) == []
