@@ -8,8 +8,11 @@ export and the cohort worker call; none of them composes these steps itself.
 The order is fixed here once:
 
 1. refuse what cannot be used before any computing: the output folder (a
-   file, a foreign folder, or another case's report unless ``replace``) and
-   the store's patient key (a hip scan without a DICOM Patient ID and no key);
+   file, a foreign folder, or another case's report unless ``replace``),
+   the store's patient key (a hip scan without a DICOM Patient ID and no key)
+   and a hip and a whole-body image given the wrong way round when their
+   DICOM headers say so (:func:`refuse_swapped_images`) -- so an earlier
+   complete report in ``out`` is never replaced by a failure report;
 2. assess through the stage graph (a GUI session hands in its own graph, so
    nothing is computed twice);
 3. the fall ensemble when the case's options ask for one -- a precomputed
@@ -38,7 +41,7 @@ if TYPE_CHECKING:
     from hipfrac_core.report.trend import Trend
     from hipfrac_core.stages import StageGraph
 
-__all__ = ["CaseRun", "run_case", "case_ensemble"]
+__all__ = ["CaseRun", "run_case", "case_ensemble", "refuse_swapped_images"]
 
 
 @dataclass(frozen=True)
@@ -107,6 +110,37 @@ def case_ensemble(a: "Assessment", *, graph: "StageGraph | None" = None, sensiti
         return run_case_ensemble(a, sensitivity=sensitivity)
     return graph.memo("ensemble", {"case": a.case_hash, "sensitivity": bool(sensitivity)},
                       lambda: run_case_ensemble(a, sensitivity=sensitivity))
+
+
+#: The scan type a file must not state for each role, and the role it would then belong to.
+_OTHER_ROLE = {"hip": "whole_body", "whole_body": "hip"}
+_ROLE_WORDS = {"hip": "hip", "whole_body": "whole-body"}
+
+
+def refuse_swapped_images(case: CaseInputs, graph: "StageGraph") -> None:
+    """Refuse a case whose hip image says it is a whole-body scan, or the reverse (DICOM Protocol Name/Body Part).
+
+    The images are read through ``graph`` (memoised: the assessment reads
+    them from there).  An image that cannot be read is left to the
+    assessment, which records why; only a swap the files themselves state
+    is refused here.
+
+    Raises
+    ------
+    InputError
+        Naming both roles and what the file says it is.
+    """
+    from hipfrac_core.errors import HipfracError
+
+    for role, other in _OTHER_ROLE.items():
+        try:
+            img = graph.image(case, role)
+        except HipfracError:
+            continue
+        if img is not None and img.provenance.details.get("file_scan_type") == other:
+            raise InputError(f"the {_ROLE_WORDS[role]} image is, by its DICOM header, a {_ROLE_WORDS[other]} scan; "
+                             "expected a hip scan as the hip image and a whole-body scan as the whole-body image "
+                             "(were the two swapped?)")
 
 
 def _patient_id_for_store(case: CaseInputs, patient_key: str | None, patient_id: str | None) -> str | None:
@@ -179,6 +213,7 @@ def run_case(case: CaseInputs, *, out: str | os.PathLike | None = None, graph: "
         folder = prepare_output_folder(out, case_hash=case.hash, replace=replace)
     pid = _patient_id_for_store(case, patient_key, patient_id) if db is not None else None
     graph = graph if graph is not None else StageGraph()
+    refuse_swapped_images(case, graph)
     a = assess(case, graph=graph)
     timing = dict(a.timing_s)
     warnings = list(a.warnings)

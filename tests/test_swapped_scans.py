@@ -51,3 +51,22 @@ def test_swapped_images_on_the_command_line(tmp_path, capsys):
     rc = main(["segment", str(wb), "--json"])
     g = json.loads(capsys.readouterr().out)
     assert rc == 1 and g["ok"] is False and g["failed_step"] == "input" and "whole-body" in g["reason"]
+
+
+def test_assess_with_swapped_images_is_refused_before_computing_and_keeps_the_earlier_report(tmp_path, capsys):
+    """``assess --hip WB --whole-body HIP`` (headers say so): exit 2, one line, the earlier report untouched (issue 21)."""
+    from hipfrac_core.cli import main
+    from hipfrac_core.phantoms.io import write_dicom
+
+    hip = write_dicom(make_hip_phantom(seed=0, spacing_mm=0.5).image, tmp_path / "hip.dcm", protocol_name="Left Femur")
+    wb = write_dicom(make_whole_body_phantom(sex="female", height_m=1.6, mass_kg=62.0, seed=0, spacing_mm=4.0).image,
+                     tmp_path / "wb.dcm", protocol_name="Total Body")
+    person = ["--sex", "female", "--height", "1.6", "--weight", "62", "--age", "68"]
+    out = tmp_path / "out"
+    assert main(["assess", "--hip", str(hip), "--whole-body", str(wb), *person, "--out", str(out)]) == 0
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    capsys.readouterr()
+    rc = main(["assess", "--hip", str(wb), "--whole-body", str(hip), *person, "--out", str(out), "--replace"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "swapped" in err[0] and "DICOM header" in err[0], err
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
