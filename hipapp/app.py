@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import html
 import ipaddress
-import signal
 import socket
 import sys
 import types
@@ -30,6 +29,13 @@ from hipfrac_core.errors import HipfracError, InputError
 
 from .offline import serve_locally
 from .qa_state import ReviewSession, store_label
+from .sessions import (
+    CHECK_UNUSED_SESSIONS_MS,
+    UNUSED_SESSION_LIFETIME_MS,
+    install_stop_signals,
+    on_session_end,
+    stop_workers,
+)
 from .state import MAX_UPLOAD_BYTES, STEPS, AppState, internal_error, refusal_text, start_ensemble_process
 from .views import AnimationView, ContourView, FallView, PatientView, QAView, ReportView, StressView
 
@@ -129,12 +135,20 @@ class App(pn.viewable.Viewer):
         self.views["patient"]._load_demo()
 
     def schedule_demo(self):
-        """Served: load the demo after the page is shown (first paint stays fast)."""
+        """Served: load the demo once the browser has connected and drawn the page (first paint stays fast).
+
+        Only then: a plain GET that no browser follows (a crawler, a reload
+        storm) must cost the server nothing but the page's objects
+        (:mod:`hipapp.sessions`).
+        """
         if self.demo and not self._demo_started:
             self._demo_scheduled = True
-            # A one-shot server-side callback (not pn.state.onload, which waits
-            # for the browser's document-ready event).
-            pn.state.add_periodic_callback(self.load_demo_now, period=300, count=1)
+            pn.state.onload(self.load_demo_now)
+
+    def close(self):
+        """The session has ended: drop its cached stages and its queued ensemble (see :mod:`hipapp.sessions`)."""
+        self._demo_started = True  # an onload still pending must not load the demo into a closed session
+        self.state.close()
 
     def __panel__(self):
         layout = pn.Column(self.header, self.tabs, sizing_mode="stretch_width")
@@ -148,6 +162,7 @@ def create_app(*, demo: bool = True, db: str | None = None) -> App:
     app = App(demo=demo, db=None if db is None else str(db))
     if pn.state.curdoc is not None:
         app.schedule_demo()
+        on_session_end(app.close)
     return app
 
 
@@ -376,10 +391,8 @@ def main(argv=None) -> int:
     if pages is None:
         pages = _single_patient_pages(args)
     origins = [f"{args.address}:{port}", f"localhost:{port}", f"127.0.0.1:{port}"]
-    # SIGTERM -> normal exit, so atexit stops the meshcat server subprocess too
-    signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(0))
     print(f"hipapp: serving on http://{args.address}:{port}/ (Ctrl+C to stop)", file=sys.stderr, flush=True)
-    pn.serve(
+    server = pn.serve(
         {"/": pages},
         port=port,
         address=args.address,
@@ -389,7 +402,16 @@ def main(argv=None) -> int:
         # uploads arrive base64-encoded over the websocket: cap the message size
         websocket_max_message_size=int(MAX_UPLOAD_BYTES * 1.4) + 2**20,
         threaded=False,
+        unused_session_lifetime_milliseconds=UNUSED_SESSION_LIFETIME_MS,
+        check_unused_sessions_milliseconds=CHECK_UNUSED_SESSIONS_MS,
+        start=False,
     )
+    install_stop_signals(server)  # after pn.serve, which sets its own SIGINT handler
+    try:
+        server.start()
+        server.io_loop.start()
+    finally:
+        stop_workers()
     return 0
 
 

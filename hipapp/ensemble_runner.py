@@ -34,7 +34,7 @@ from hipfrac_core.errors import HipfracError, InputError
 
 from .words import internal_error, refusal_text
 
-__all__ = ["EnsembleStatus", "EnsembleRunner", "ENSEMBLE_PREVIEW_N", "ENSEMBLE_DEBOUNCE_S", "ensemble_pool",
+__all__ = ["EnsembleStatus", "EnsembleRunner", "ENSEMBLE_PREVIEW_N", "ENSEMBLE_DEBOUNCE_S", "ensemble_pool", "kill_pool",
            "start_ensemble_process", "ensemble_of"]
 
 log = logging.getLogger("hipapp")
@@ -114,6 +114,18 @@ def ensemble_pool():
         return _POOL
 
 
+def kill_pool() -> None:
+    """Kill the ensemble process now (the server is stopping: a running ensemble is abandoned, not awaited)."""
+    global _POOL
+    with _POOL_LOCK:
+        pool, _POOL = _POOL, None
+    if pool is None:
+        return
+    for proc in list(getattr(pool, "_processes", {}).values()):  # the executor has no public kill
+        proc.kill()
+    pool.shutdown(wait=False, cancel_futures=True)
+
+
 def start_ensemble_process() -> None:
     """Spawn the ensemble process now and let it import the core (the first case is then quick)."""
     ensemble_pool().submit(_pool_init)
@@ -191,6 +203,13 @@ class EnsembleRunner:
             if self._thread is None:
                 self._thread = threading.Thread(target=self._loop, name="hipapp-ensemble", daemon=True)
                 self._thread.start()
+
+    def close(self) -> None:
+        """Forget the queued job and the current case (the session has ended); a running job's result is dropped."""
+        with self._cond:
+            self._job = None
+            self._current = None
+            self._cond.notify_all()
 
     def compute_now(self, case, n: int) -> EnsembleStatus:
         """The full ensemble of ``case`` in this thread (a notebook, a test); returns its status."""

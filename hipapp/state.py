@@ -208,6 +208,11 @@ class AppState(PatientInputs, CorrectionInputs, FallInputs, ReportInputs):
         self.patient()
         return self.case().hash
 
+    def close(self) -> None:
+        """The session has ended: stop its ensemble and drop its stage graph (images, meshes, FE results)."""
+        self._ensemble.close()
+        self.graph.clear()
+
     # ------------------------------------------------------------- computation
     def _on_input(self, *events):
         with self._lock:

@@ -1,0 +1,152 @@
+"""hipapp under many sessions: server memory, time to the demo, and how fast SIGTERM stops it.
+
+Starts ``python -m hipapp.app`` (demo patient) on a free localhost port and measures, in this run:
+
+1. memory (resident set of the server process, MB) at start, at the peak of
+   ``--gets`` plain ``GET /`` requests (no browser: a session is created and
+   never connected), and settled ``--settle`` s later;
+2. ``--browsers`` browser sessions opened at once in Debian's chromium: for
+   each, the time from navigation to the demo patient's FRIs on screen; then
+   the pages are closed and memory is read again after ``--settle`` s;
+3. the time from SIGTERM to the server's exit.
+
+Goals (issue 20): settled memory within 150 MB of the start, every one of 20
+concurrent sessions shows the demo within 10 s on 2 cores, SIGTERM stops
+the server within 5 s.  The figures are printed beside the goals; nothing is
+asserted (these machines are noisy).
+
+Usage: ``.venv/bin/python benchmarks/bench_app_sessions.py [--gets 200] [--browsers 20] [--settle 60]``
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import statistics
+import sys
+import tempfile
+import threading
+import time
+import urllib.request
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "ui"))
+
+from conftest import CHROMIUM, AppServer  # noqa: E402
+
+
+def rss_mb(pid: int) -> float:
+    """Resident set size of process ``pid`` in MB (from /proc; 0 once it has exited)."""
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return 0.0
+
+
+class Sampler:
+    """The peak RSS of a process, sampled every 0.2 s in a thread."""
+
+    def __init__(self, pid: int) -> None:
+        self.pid, self.peak, self._stop = pid, rss_mb(pid), threading.Event()
+        self._t = threading.Thread(target=self._run, daemon=True)
+        self._t.start()
+
+    def _run(self) -> None:
+        while not self._stop.wait(0.2):
+            self.peak = max(self.peak, rss_mb(self.pid))
+
+    def stop(self) -> float:
+        self._stop.set()
+        self._t.join()
+        return self.peak
+
+
+def plain_gets(url: str, n: int, threads: int = 8) -> list[float]:
+    """``n`` plain GETs of ``url`` (``threads`` at a time); each one's duration (s)."""
+    def one(_: int) -> float:
+        t0 = time.perf_counter()
+        with urllib.request.urlopen(url, timeout=120) as r:
+            r.read()
+        return time.perf_counter() - t0
+
+    with ThreadPoolExecutor(threads) as pool:
+        return list(pool.map(one, range(n)))
+
+
+def browser_sessions(url: str, n: int, timeout_s: float = 120.0) -> list[float]:
+    """Open ``n`` pages at once; for each, seconds from navigation until the demo's FRIs are on screen."""
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, headless=True,
+                              args=["--no-sandbox", "--disable-background-networking", "--disable-gpu"])
+        pages = [b.new_context(viewport={"width": 1200, "height": 900}).new_page() for _ in range(n)]
+        t0 = {}
+        for i, pg in enumerate(pages):
+            t0[i] = time.perf_counter()
+            pg.goto(url, wait_until="commit")
+        done: dict[int, float] = {}
+        deadline = time.perf_counter() + timeout_s
+        while len(done) < n and time.perf_counter() < deadline:
+            for i, pg in enumerate(pages):
+                if i not in done and pg.locator(".hipapp-step-report >> text=✓").count():
+                    done[i] = time.perf_counter() - t0[i]
+            time.sleep(0.1)
+        for pg in pages:
+            pg.context.close()
+        b.close()
+    return [done.get(i, float("inf")) for i in range(n)]
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--gets", type=int, default=200)
+    ap.add_argument("--browsers", type=int, default=20)
+    ap.add_argument("--settle", type=float, default=60.0, help="seconds to wait before reading settled memory")
+    args = ap.parse_args(argv)
+    server = AppServer(Path(tempfile.mkdtemp(prefix="bench-sessions-")))
+    pid = server.proc.pid
+    rows = []
+    try:
+        time.sleep(2.0)
+        start = rss_mb(pid)
+        s = Sampler(pid)
+        gets = plain_gets(server.url, args.gets)
+        time.sleep(args.settle)
+        peak_get, settled_get = s.stop(), rss_mb(pid)
+        rows += [("memory at start (MB)", f"{start:.0f}", "-"),
+                 (f"memory peak, {args.gets} plain GETs (MB)", f"{peak_get:.0f}", "-"),
+                 (f"memory {args.settle:.0f} s after the GETs (MB)", f"{settled_get:.0f}",
+                  f"<= {start + 150:.0f} (start + 150)"),
+                 ("plain GET, median / max (s)", f"{statistics.median(gets):.2f} / {max(gets):.2f}", "-")]
+        s = Sampler(pid)
+        t_demo = browser_sessions(server.url, args.browsers) if args.browsers else [float("nan")]
+        time.sleep(args.settle if args.browsers else 0.0)
+        peak_b, settled_b = s.stop(), rss_mb(pid)
+        rows += [(f"{args.browsers} sessions: demo shown, median / max (s)",
+                  f"{statistics.median(t_demo):.1f} / {max(t_demo):.1f}", "max <= 10 s"),
+                 (f"memory peak, {args.browsers} sessions (MB)", f"{peak_b:.0f}", "-"),
+                 (f"memory {args.settle:.0f} s after they closed (MB)", f"{settled_b:.0f}",
+                  f"<= {start + 150:.0f} (start + 150)")]
+        t0 = time.perf_counter()
+        server.proc.send_signal(signal.SIGTERM)
+        try:
+            server.proc.wait(timeout=30)
+            t_term = f"{time.perf_counter() - t0:.2f}"
+        except Exception:
+            t_term = "> 30 (killed)"
+        rows.append(("SIGTERM -> exit (s)", t_term, "<= 5 s"))
+    finally:
+        server.stop()
+    print(f"load average (1, 5, 15 min): {' '.join(f'{v:.2f}' for v in os.getloadavg())}; {os.cpu_count()} CPUs")
+    print(f"{'measurement':46s} {'value':>14s}  goal")
+    for name, value, goal in rows:
+        print(f"{name:46s} {value:>14s}  {goal}")
+
+
+if __name__ == "__main__":
+    main()
