@@ -302,32 +302,11 @@ AUDIT_COLUMNS = ("id", "who", "at_utc", "what", "review_item_id", "automatic_val
                  "software_version", "case_hash")
 
 
-#: First characters that make a spreadsheet read a cell as a formula.
-_FORMULA_START = ("=", "+", "-", "@", "\t", "\r")
-
-
 def _csv(columns, rows) -> bytes:
-    import csv
-    import io
-    import json
+    """The export's CSV through the project's one writer (text quoted and never a formula; JSON for structures)."""
+    from hipfrac_core.csv_out import csv_bytes
 
-    from hipfrac_core.io_utils import to_jsonable
-
-    def cell(v):  # structured values as JSON text: one cell, read back with json.loads
-        if v is None:
-            return ""
-        if isinstance(v, (dict, list)):
-            return json.dumps(to_jsonable(v), sort_keys=True)
-        if isinstance(v, str) and v[:1] in _FORMULA_START:
-            return "'" + v  # a reviewer's text must not run as a spreadsheet formula (OWASP CSV injection)
-        return v
-
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(columns)
-    for r in rows:
-        w.writerow([cell(r.get(c)) for c in columns])
-    return buf.getvalue().encode("utf-8")
+    return csv_bytes(columns, rows)
 
 
 def run_export(args: argparse.Namespace) -> int:

@@ -35,6 +35,7 @@ import re
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
+from hipfrac_core.csv_out import text_of_cell
 from hipfrac_core.errors import ManifestError
 
 __all__ = ["ManifestError", "ManifestRow", "parse_manifest", "read_manifest", "write_manifest",
@@ -173,7 +174,7 @@ def parse_manifest(fh, *, base_dir: str | os.PathLike = ".") -> list[ManifestRow
             raise ManifestError(f"row {i}: {len(values)} values but the header has {len(header)} columns "
                                 f"(surplus value(s) {', '.join(repr(v) for v in extra[:3])}"
                                 f"{' ...' if len(extra) > 3 else ''}); a value with a comma must be quoted")
-        raw = dict(zip(header, values))
+        raw = dict(zip(header, (text_of_cell(v) for v in values)))  # a cell hipfrac's writer neutralised
         pid = (raw.get("patient_id") or "").strip()
         if not _ID_RE.match(pid):
             raise ManifestError(f"row {i}, column 'patient_id': {pid!r} is not allowed; expected 1-128 letters, "
@@ -249,12 +250,11 @@ def read_manifest(path: str | os.PathLike) -> list[ManifestRow]:
 
 def write_manifest(rows, path: str | os.PathLike, *, relative_to: str | os.PathLike | None = None) -> Path:
     """Write rows (ManifestRow or dicts with the same keys) as a manifest CSV (atomic)."""
-    from hipfrac_core.io_utils import atomic_write_text
+    from hipfrac_core.csv_out import csv_bytes
+    from hipfrac_core.io_utils import atomic_write_bytes
 
     base = Path(relative_to).resolve() if relative_to is not None else None
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=list(MANIFEST_COLUMNS), lineterminator="\n")
-    w.writeheader()
+    table = []
     for r in rows:
         d = r.to_dict() if isinstance(r, ManifestRow) else dict(r)
         out = {k: d.get(k) for k in MANIFEST_COLUMNS}
@@ -266,8 +266,8 @@ def write_manifest(rows, path: str | os.PathLike, *, relative_to: str | os.PathL
                     out[k] = os.path.relpath(Path(given).resolve(), base)
                 except ValueError:
                     pass
-        w.writerow({k: ("" if v is None else v) for k, v in out.items()})
-    return atomic_write_text(path, buf.getvalue())
+        table.append(out)
+    return atomic_write_bytes(path, csv_bytes(MANIFEST_COLUMNS, table))
 
 
 def patient_from_row(row: ManifestRow):

@@ -279,7 +279,9 @@ def load_results(out_dir, rows: Iterable[ManifestRow] | None = None) -> pd.DataF
 
 def _write_table(df: pd.DataFrame, out_dir: Path, fmt: str) -> Path:
     if fmt == "csv":
-        return atomic_write_text(safe_join(out_dir, "results.csv"), df.to_csv(index=False))
+        from hipfrac_core.csv_out import frame_csv_bytes
+
+        return atomic_write_bytes(safe_join(out_dir, "results.csv"), frame_csv_bytes(df))
     import io
 
     buf = io.BytesIO()

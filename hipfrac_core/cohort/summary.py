@@ -13,6 +13,7 @@ import pandas as pd
 
 from hipfrac_core.cohort import tables as T
 from hipfrac_core.cohort.stats import roc_curve
+from hipfrac_core.csv_out import frame_csv_bytes
 from hipfrac_core.io_utils import atomic_write_bytes, atomic_write_text, safe_join
 
 __all__ = ["write_statistics", "StatisticsWritten", "fri_vs_bmi_png", "roc_png", "force_by_bmi_png"]
@@ -243,7 +244,7 @@ def write_statistics(df: pd.DataFrame, out_dir, *, roi: str = "neck", seed: int 
             _drop_stale(out, name, "csv")
             continue
         t = make(df, roi, seed)
-        paths[name] = atomic_write_text(safe_join(out, f"{name}.csv"), t.to_csv())
+        paths[name] = atomic_write_bytes(safe_join(out, f"{name}.csv"), frame_csv_bytes(t, index=True))
         text.append(_fmt_table(name.replace("_", " "), t))
     for name, plot in _PLOTS.items():
         why = not_computed.get(name) or _why_not(name, df, roi=roi)

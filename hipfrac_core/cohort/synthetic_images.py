@@ -28,8 +28,9 @@ import numpy as np
 
 from hipfrac_core.cohort.manifest import ManifestRow, write_manifest
 from hipfrac_core.cohort.synthetic import LabelModel, SyntheticSubject, generate_subjects, group_counts, subjects_frame
+from hipfrac_core.csv_out import frame_csv_bytes
 from hipfrac_core.errors import InputError
-from hipfrac_core.io_utils import atomic_write_text, safe_join
+from hipfrac_core.io_utils import atomic_write_bytes, safe_join
 
 __all__ = ["make_subject_images", "make_synthetic_cohort"]
 
@@ -145,5 +146,5 @@ def make_synthetic_cohort(n: int, out_dir, *, seed: int = 0, hip_spacing_mm: flo
     df = subjects_frame(subjects)
     for k in sorted({k for t in truth for k in t}):
         df[k] = [t.get(k) for t in truth]
-    atomic_write_text(out / "subjects.csv", df.to_csv(index=False))
+    atomic_write_bytes(out / "subjects.csv", frame_csv_bytes(df))
     return write_manifest(rows, out / "manifest.csv", relative_to=out)
