@@ -15,6 +15,9 @@ Subcommands (every one takes ``--db PATH|postgresql://...``, default
     the store has no segmentation of (:mod:`hipfrac_core.qa.queue`: on a
     Dask LocalCluster of ``--workers N``, default 2; 0 = in-process) and
     queues it -- a scan hipfrac cannot use is named on stderr and skipped;
+    the run's rows are named by patient key, their manifest ``patient_id``
+    only with ``--show-patient-ids``; ``--status`` other than the review
+    statuses or ``all``, and ``--limit`` below 1, are refused (exit 2);
 ``review ITEM``
     record a decision: exactly one of ``--accept``, ``--reject REASON`` or a
     correction (``--head-circle X,Y,R`` and/or ``--neck-region
@@ -92,7 +95,10 @@ def register(sub) -> None:
                    help="store each scan's path relative to DIR (so reviews can find the images later); "
                         "default: no path is stored (a file name can hold a patient's name)")
     q.add_argument("--status", default="open", help="open (default), accepted, corrected, rejected or all")
-    q.add_argument("--limit", type=int, default=20)
+    q.add_argument("--limit", type=int, default=20, help="at most this many items (a whole number >= 1; default 20)")
+    q.add_argument("--show-patient-ids", action="store_true",
+                   help="with --json and a manifest: also print each row's manifest patient_id (default: only the "
+                        "store's pseudonymous patient keys)")
     _db_option(q)
     q.set_defaults(func=run_queue)
 
@@ -187,7 +193,13 @@ def run_queue(args: argparse.Namespace) -> int:
     import sys
 
     from hipfrac_core.errors import InputError
+    from hipfrac_core.store import REVIEW_STATUSES
 
+    # refused before the store is opened: a typo must not look like an empty queue
+    if args.status not in (*REVIEW_STATUSES, "all"):
+        raise InputError(f"--status must be one of {', '.join(REVIEW_STATUSES)} or all, got {args.status!r}")
+    if args.limit < 1:
+        raise InputError(f"--limit must be a whole number >= 1 (items to list), got {args.limit}")
     status = None if args.status == "all" else args.status
     if args.workers < 0:
         raise InputError(f"--workers must be >= 0 (0 = in-process), got {args.workers}")
@@ -202,7 +214,7 @@ def run_queue(args: argparse.Namespace) -> int:
     if args.json:
         out = {"ok": True, "items": [{**i.to_dict(), "patient": i.patient_key, "flags": _raised(i)} for i in items]}
         if run is not None:
-            out["run"] = run.to_dict()
+            out["run"] = run.to_dict(patient_ids=args.show_patient_ids)
         emit_json(out)
         return 0
     if run is not None:

@@ -24,9 +24,9 @@ queued with priority 1.
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Mapping
 
 from hipfrac_core.case import file_sha256
 from hipfrac_core.errors import HipfracError, ImageError, InputError
@@ -48,7 +48,8 @@ class QueueRun:
     ``scan_files``: (patient key, image SHA-256, file path) of every row
     whose hip file was read (queued or skipped), so a caller finds each
     scan's file without hashing it again -- paths can hold names, so
-    :meth:`to_dict` leaves them out.
+    :meth:`to_dict` leaves them out; ``patient_keys``: manifest patient_id
+    -> the store's patient key, for every row.
     """
 
     added: tuple[tuple[int, str, str, int], ...] = ()
@@ -56,12 +57,25 @@ class QueueRun:
     refused: tuple[tuple[str, str], ...] = ()
     engine: str = "in-process"
     scan_files: tuple[tuple[str, str, str], ...] = ()
+    patient_keys: Mapping[str, str] = field(default_factory=dict)
 
-    def to_dict(self) -> dict[str, Any]:
-        return {"added": [{"review_item": i, "patient_key": k, "patient_id": p, "scan_id": s}
-                          for i, k, p, s in self.added],
-                "skipped": list(self.skipped), "refused": [{"patient_id": p, "reason": r} for p, r in self.refused],
-                "engine": self.engine}
+    def to_dict(self, *, patient_ids: bool = False) -> dict[str, Any]:
+        """Plain JSON: ``added``, ``skipped`` and ``refused`` rows by patient key, and ``engine``.
+
+        Parameters
+        ----------
+        patient_ids : bool
+            Also give each row's manifest ``patient_id`` (a hospital
+            identifier: off by default, so that what is printed or logged
+            names patients only by the store's pseudonymous key).
+        """
+        def who(pid: str) -> dict[str, str]:
+            key = self.patient_keys.get(pid)
+            return {**({"patient_key": key} if key is not None else {}), **({"patient_id": pid} if patient_ids else {})}
+
+        return {"added": [{"review_item": i, **who(p), "patient_key": k, "scan_id": s} for i, k, p, s in self.added],
+                "skipped": [who(p) for p in self.skipped],
+                "refused": [{**who(p), "reason": r} for p, r in self.refused], "engine": self.engine}
 
 
 def segment_and_flag(path: str, *, spacing_mm: float | None = None, neck_abmd: float | None = None) -> dict:
@@ -142,9 +156,9 @@ def queue_manifest(manifest: str | Path | list, store, *, workers: int = 2, proc
     # a path can hold a patient's name: scan paths are stored only relative to an image root the user
     # gave the store (an opt-in), never absolute and never by default
     root = store.image_root
-    todo, skipped, refused, files = [], [], [], []
+    todo, skipped, refused, files, keys = [], [], [], [], {}
     for row in rows:
-        key = store.patient_key(row.patient_id)
+        key = keys[row.patient_id] = store.patient_key(row.patient_id)
         try:
             sha = file_sha256(row.hip)  # the loader's provenance.sha256: the file's bytes
         except ImageError as e:  # missing, or a folder: the case module says which
@@ -179,4 +193,4 @@ def queue_manifest(manifest: str | Path | list, store, *, workers: int = 2, proc
     if progress is not None:
         for pid, why in refused:
             progress(f"{pid}: refused: {why}")
-    return QueueRun(tuple(added), tuple(skipped), tuple(refused), label, tuple(files))
+    return QueueRun(tuple(added), tuple(skipped), tuple(refused), label, tuple(files), keys)

@@ -180,9 +180,44 @@ def test_queue_a_manifest_in_process(manifest, scans, tmp_path, capsys):
     rows = [ManifestRow(patient_id="Q0", hip=str(scans[1][0]), sex="female", height_m=1.6, mass_kg=60.0),
             ManifestRow(patient_id="Q9", hip=str(bad), sex="female", height_m=1.6, mass_kg=60.0)]
     m2 = write_manifest(rows, tmp_path / "m2.csv")
-    code, again = _run(["qa", "queue", str(m2), "--db", db, "--workers", "0", "--json"], capsys)
-    assert again["run"]["skipped"] == ["Q0"] and not again["run"]["added"]
-    assert [r["patient_id"] for r in again["run"]["refused"]] == ["Q9"] and len(again["items"]) == 3
+    code, again = _run(["qa", "queue", str(m2), "--db", db, "--workers", "0", "--json", "--show-patient-ids"], capsys)
+    with Store(db) as s:
+        q0, q9 = s.patient_key("Q0"), s.patient_key("Q9")
+    assert again["run"]["skipped"] == [{"patient_key": q0, "patient_id": "Q0"}] and not again["run"]["added"]
+    assert [(r["patient_key"], r["patient_id"]) for r in again["run"]["refused"]] == [(q9, "Q9")]
+    assert len(again["items"]) == 3
+
+
+def test_queue_json_names_manifest_patient_ids_only_when_asked(manifest, tmp_path, capsys):
+    db = str(tmp_path / "ids.sqlite")
+    code, out, err = _run(["qa", "queue", str(manifest), "--db", db, "--workers", "0", "--json"], capsys,
+                          with_stderr=True)
+    with Store(db) as s:
+        keys = {s.patient_key(f"Q{k}") for k in range(3)}
+    added = out["run"]["added"]
+    assert code == 0 and {a["patient_key"] for a in added} == keys
+    assert all("patient_id" not in a for a in added)
+    text = json.dumps(out) + err
+    assert not any(f"Q{k}" in text for k in range(3))  # no manifest ID anywhere in what was printed
+    code, shown = _run(["qa", "queue", str(manifest), "--db", db, "--workers", "0", "--json", "--show-patient-ids"],
+                       capsys)
+    assert code == 0 and [r["patient_id"] for r in shown["run"]["skipped"]] == ["Q0", "Q1", "Q2"]
+
+
+@pytest.mark.parametrize("argv, expect", [
+    (["--status", "bogus"], "--status must be one of open, accepted, corrected, rejected or all, got 'bogus'"),
+    (["--status", "OPEN"], "got 'OPEN'"),
+    (["--limit", "-1"], "--limit must be a whole number >= 1 (items to list), got -1"),
+    (["--limit", "0"], "got 0"),
+])
+def test_queue_refuses_an_unknown_status_or_a_limit_below_one(argv, expect, tmp_path, capsys):
+    from hipfrac_core.cli import main
+
+    db = tmp_path / "never.sqlite"
+    code = main(["qa", "queue", "--db", str(db), *argv])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and expect in err[0], err
+    assert not db.exists()  # refused before the store was opened (or created)
 
 
 def test_queue_a_manifest_on_two_dask_workers(manifest, tmp_path, capsys):
