@@ -16,7 +16,8 @@ import numpy as np
 
 from hipfrac_core.errors import OutputError, UnsafePathError
 
-__all__ = ["atomic_write_bytes", "atomic_write_text", "safe_join", "to_jsonable", "UnsafePathError", "OutputError"]
+__all__ = ["atomic_write_bytes", "atomic_write_text", "safe_join", "to_jsonable", "UnsafePathError", "OutputError",
+           "PRIVATE_MODE"]
 
 # mkstemp creates files 0600; a report should get the permissions a plain
 # open() would give it, so read the process umask once (os.umask both sets
@@ -46,8 +47,21 @@ def safe_join(base: str | os.PathLike, name: str | os.PathLike) -> Path:
     return target
 
 
-def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
-    """Write ``data`` to ``path`` atomically (temp file in the same folder, fsync, rename)."""
+#: Mode of a file that holds identifiers (a report with them, a cohort's per-patient files): owner only.
+PRIVATE_MODE = 0o600
+
+
+def atomic_write_bytes(path: str | os.PathLike, data: bytes, *, private: bool = False) -> Path:
+    """Write ``data`` to ``path`` atomically (temp file in the same folder, fsync, rename).
+
+    Parameters
+    ----------
+    path : path-like
+    data : bytes
+    private : bool
+        The file holds identifiers (patient IDs, names): mode 0600 (owner
+        only) whatever the umask; otherwise what a plain ``open()`` gives.
+    """
     p = Path(path)
     try:
         p.parent.mkdir(parents=True, exist_ok=True)
@@ -55,7 +69,7 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
     except OSError as e:  # name the file the user asked for, not our temporary one
         raise OutputError(f"cannot write {str(p)!r}: {e.strerror or e}") from None
     try:
-        os.chmod(tmp, 0o666 & ~_UMASK)
+        os.chmod(tmp, PRIVATE_MODE if private else 0o666 & ~_UMASK)
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
             fh.flush()
@@ -72,9 +86,9 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
     return p
 
 
-def atomic_write_text(path: str | os.PathLike, text: str, encoding: str = "utf-8") -> Path:
+def atomic_write_text(path: str | os.PathLike, text: str, encoding: str = "utf-8", *, private: bool = False) -> Path:
     """Text version of :func:`atomic_write_bytes`."""
-    return atomic_write_bytes(path, text.encode(encoding))
+    return atomic_write_bytes(path, text.encode(encoding), private=private)
 
 
 def to_jsonable(obj: Any) -> Any:

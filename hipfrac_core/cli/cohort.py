@@ -71,8 +71,8 @@ def register(sub) -> None:
     p.add_argument("--no-stats", action="store_true", help="skip the statistics tables and plots")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--include-paths", action="store_true",
-                   help="store absolute image paths in patients/<id>.json and the results table (default: "
-                        "relative to the manifest's folder; a file name or folder can hold a patient's name)")
+                   help="store absolute image paths in patients/<id>.json and the results table (default: no "
+                        "path at all, '<hip image>'; a file or folder name can hold a patient's name)")
     from hipfrac_core.cli.assess import add_option_arguments
 
     add_option_arguments(p)

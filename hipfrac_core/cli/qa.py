@@ -339,7 +339,8 @@ def run_export(args: argparse.Namespace) -> int:
         files = {"decisions.csv": _csv(DECISION_COLUMNS, rows), "audit_log.csv": _csv(AUDIT_COLUMNS, audit)}
         written = publish_folder(args.out, files, recognise=lambda p: p.name in EXPORT_FILES,
                                  owned_names=EXPORT_FILES,
-                                 expected="only an earlier hipfrac QA export (decisions.csv, audit_log.csv)")
+                                 expected="only an earlier hipfrac QA export (decisions.csv, audit_log.csv)",
+                                 private=True)  # patient keys, reviewers' names and comments: owner only (0600)
         store.record_audit(who=args.who, what="export", new={"items": len(rows), "audit_rows": len(audit),
                                                              "files": list(EXPORT_FILES)})
     if args.json:

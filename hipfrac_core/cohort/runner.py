@@ -83,7 +83,7 @@ from hipfrac_core.io_utils import atomic_write_bytes, atomic_write_text, safe_jo
 from hipfrac_core.parallel import Engine, Executor, TaskResult
 
 __all__ = ["CohortConfig", "CohortRun", "run_cohort", "safe_call", "load_results", "patient_json_path",
-           "manifest_case_inputs", "FORMATS"]
+           "manifest_case_inputs", "path_placeholder", "FORMATS"]
 
 FORMATS = ("csv", "parquet")
 #: Exceptions that mean "this patient's input cannot be used" (anything else is a bug and is labelled so).
@@ -188,20 +188,31 @@ def default_manifest_dir(rows: Iterable[ManifestRow]) -> Path:
         return Path(dirs[0])
 
 
-def _path_replacer(row: ManifestRow, base_dir) -> Callable:
-    """A function that rewrites every absolute image path of ``row`` in a JSON-like object to its relative form.
+def path_placeholder(role: str) -> str:
+    """What stands for a row's image path in a cohort's files and progress lines.
 
-    It reaches the manifest copy, the assessment record and any message or
-    traceback that quotes the path (a file name can hold a patient's name,
-    and the folders above it often do).
+    >>> path_placeholder("hip")
+    '<hip image>'
+    """
+    return f"<{role} image>"
+
+
+def _path_replacer(row: ManifestRow, base_dir) -> Callable:
+    """A function that replaces every form of ``row``'s image paths in a JSON-like object by a placeholder.
+
+    A file or folder name can hold a patient's name (``DOE_JANE_19440101/hip.dcm``),
+    so the cohort's files name a patient only by the manifest's ``patient_id``.
+    It reaches the manifest copy, the case inputs, the assessment record and
+    any message or traceback that quotes the path -- absolute, resolved, or
+    relative to the manifest's folder or to the current folder.
     """
     subs = {}
-    for p in (row.hip, row.whole_body):
+    for role in ("hip", "whole_body"):
+        p = getattr(row, role)
         if p:
-            rel = relative_path(p, base_dir)
-            for form in {p, os.path.abspath(p), os.path.realpath(p)}:
-                if form != rel:
-                    subs[form] = rel
+            for form in {p, os.path.abspath(p), os.path.realpath(p), relative_path(p, base_dir),
+                         relative_path(p, os.getcwd())}:
+                subs[form] = path_placeholder(role)
     order = sorted(subs, key=len, reverse=True)
 
     def fix(obj):
@@ -235,8 +246,9 @@ def _read_previous(path: Path) -> dict | None:
 def _write_result(out_dir: Path, res: dict) -> None:
     from hipfrac_core.io_utils import to_jsonable
 
+    # the record holds the patient ID (and any DICOM identifiers): owner only
     atomic_write_text(patient_json_path(out_dir, res["patient_id"]),
-                      json.dumps(to_jsonable(res), indent=1, sort_keys=False))
+                      json.dumps(to_jsonable(res), indent=1, sort_keys=False), private=True)
 
 
 def _flat_row(res: dict) -> dict:
@@ -281,12 +293,13 @@ def _write_table(df: pd.DataFrame, out_dir: Path, fmt: str) -> Path:
     if fmt == "csv":
         from hipfrac_core.csv_out import frame_csv_bytes
 
-        return atomic_write_bytes(safe_join(out_dir, "results.csv"), frame_csv_bytes(df))
+        return atomic_write_bytes(safe_join(out_dir, "results.csv"), frame_csv_bytes(df), private=True)
     import io
 
     buf = io.BytesIO()
     df.to_parquet(buf, index=False)
-    return atomic_write_bytes(safe_join(out_dir, "results.parquet"), buf.getvalue())
+    # one row per patient_id: owner only, as the per-patient files
+    return atomic_write_bytes(safe_join(out_dir, "results.parquet"), buf.getvalue(), private=True)
 
 
 def _check_format(fmt: str) -> None:
@@ -324,11 +337,14 @@ class CohortConfig:
     progress : bool
         A progress bar and one line per failure on stderr.
     manifest_dir : path, optional
-        The manifest's folder: the per-patient JSON, the results table and
-        the failure lines give image paths relative to it (default: the
-        images' common folder).  A file name can hold a patient's name.
+        The manifest's folder: a custom function's case inputs take image
+        paths relative to it, so moving the cohort keeps the hashes
+        (default: the images' common folder).
     include_paths : bool
-        Store the absolute image paths instead (opt-in).
+        Store the absolute image paths in the per-patient JSON and the
+        results table (opt-in).  By default no form of a path is stored or
+        printed: a file or folder name can hold a patient's name, so it is
+        ``<hip image>`` / ``<whole_body image>`` (:func:`path_placeholder`).
 
     Raises
     ------
@@ -552,7 +568,7 @@ def _run(rows: list[ManifestRow], out: Path, func: Callable[..., dict],
          identity: Callable[[ManifestRow], Any], executor: Executor, cfg: CohortConfig, *, base: Path,
          on_result: Callable[[dict], None] | None, store) -> CohortRun:
     (out / "patients").mkdir(parents=True, exist_ok=True)
-    # stored: relative paths unless include_paths; shown on stderr: always relative (logs outlive the run)
+    # stored: no path unless include_paths; shown on stderr: never a path (logs outlive the run)
     shown = {r.patient_id: _path_replacer(r, base) for r in rows}
     fixers = {r.patient_id: (lambda o: o) if cfg.include_paths else shown[r.patient_id] for r in rows}
     # a recorded rejection stands until the review changes (it is a decision, not a failure to retry)
@@ -571,7 +587,7 @@ def _run(rows: list[ManifestRow], out: Path, func: Callable[..., dict],
     bar = tqdm(total=n_run + len(rejected), file=sys.stderr, disable=not cfg.progress, unit="patient",
                desc="cohort")
     for pid, why in reruns.items():
-        bar.write(f"{pid}: re-run: {why}", file=sys.stderr)
+        bar.write(f"{pid}: re-run: {shown[pid](why)}", file=sys.stderr)
 
     def done(res: dict) -> None:
         plan = by_id[res["patient_id"]]

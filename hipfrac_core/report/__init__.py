@@ -173,6 +173,7 @@ def write_report(assessment, out_dir, *, include_identifiers: bool = False,
     (see :func:`build_report_dict`) the "Trend over visits" section and
     ``trend``, when it has more than one visit.  A folder holding another
     case's report is refused unless ``replace`` (:func:`prepare_output_folder`).
+    With ``include_identifiers`` every file is written mode 0600 (owner only).
 
     Returns
     -------
@@ -213,5 +214,6 @@ def write_report(assessment, out_dir, *, include_identifiers: bool = False,
         validate_report(rep)
         payload["json"] = (json.dumps(rep, indent=2) + "\n").encode("utf-8")
     published = publish_folder(out, {REPORT_FILES[f]: payload[f] for f in formats}, recognise=is_report_file,
-                               owned_names=REPORT_FILES.values(), expected=_expected())
+                               owned_names=REPORT_FILES.values(), expected=_expected(),
+                               private=bool(include_identifiers))  # a report with identifiers: owner only (0600)
     return {f: published[REPORT_FILES[f]] for f in formats}

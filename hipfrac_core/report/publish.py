@@ -229,10 +229,13 @@ def _fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
-def _write_staged(folder: Path, name: str, data: bytes) -> None:
-    # O_EXCL | O_NOFOLLOW: the staging folder is ours alone; 0o666 & umask is what a plain open() gives
+def _write_staged(folder: Path, name: str, data: bytes, private: bool = False) -> None:
+    # O_EXCL | O_NOFOLLOW: the staging folder is ours alone; 0o666 & umask is what a plain open() gives,
+    # 0o600 (owner only) a file that holds identifiers
     flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_CLOEXEC", 0)
-    fd = os.open(folder / name, flags, 0o666)
+    fd = os.open(folder / name, flags, 0o600 if private else 0o666)
+    if private:  # a umask can only remove bits, but say so explicitly: the mode is the point
+        os.fchmod(fd, 0o600)
     with os.fdopen(fd, "wb") as fh:
         fh.write(data)
         fh.flush()
@@ -344,7 +347,7 @@ def _swap_absent(staging: Path, target: Path) -> bool:
 
 
 def publish_folder(out_dir, files: Mapping[str, bytes], *, recognise: Recognise, owned_names: Collection[str],
-                   expected: str) -> dict[str, Path]:
+                   expected: str, private: bool = False) -> dict[str, Path]:
     """Make ``files`` (name -> bytes) the whole contents of ``out_dir``, atomically as a set.
 
     Parameters
@@ -358,6 +361,8 @@ def publish_folder(out_dir, files: Mapping[str, bytes], *, recognise: Recognise,
     owned_names : collection of str
         Every name a file of such a set can have: only regular files with
         these names are ever deleted (earlier contents, stale staging folders).
+    private : bool
+        The files hold identifiers: each is written mode 0600 (owner only).
 
     Returns
     -------
@@ -386,7 +391,7 @@ def publish_folder(out_dir, files: Mapping[str, bytes], *, recognise: Recognise,
     old = None
     try:
         for name, data in files.items():
-            _write_staged(staging, name, data)
+            _write_staged(staging, name, data, private)
             _crash_test_pause()
         for attempt in range(2):
             if target.exists:

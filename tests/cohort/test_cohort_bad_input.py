@@ -74,7 +74,7 @@ def test_every_patient_fails_with_statistics_on(tmp_path, capsys):
     assert no_stats == ["hipfrac: no statistics could be computed: no patient has a result (2 of 2 failed)"]
     assert obj["no_statistics"] == no_stats[0][len("hipfrac: "):]
     assert [ln for ln in lines if ln.startswith("patient ")] == [
-        f"patient P{i}: failed: ImageError: junk{i}.dcm is not an image hipfrac can read: expected DICOM, PNG, "
+        f"patient P{i}: failed: ImageError: <hip image> is not an image hipfrac can read: expected DICOM, PNG, "
         "TIFF, JPEG or .npy" for i in (1, 2)]
     assert len(pd.read_csv(out / "results.csv")) == 2
     assert sorted(p.name for p in (out / "statistics").iterdir()) == ["statistics.txt"]
@@ -186,7 +186,7 @@ def test_bad_manifests_are_refused_naming_row_and_column(tmp_path, capsys, rows,
 
 # ---------------------------------------------------------------- 5./6. exit codes and paths (real assessments)
 @pytest.mark.slow
-def test_exit_codes_and_paths_relative_to_the_manifest(tmp_path, capsys):
+def test_exit_codes_and_no_paths_unless_asked(tmp_path, capsys):
     from hipfrac_core.cohort.synthetic_images import make_synthetic_cohort
 
     study = tmp_path / "Doe_Jane_1950" / "study"  # folders above the manifest can hold a patient's name
@@ -206,7 +206,7 @@ def test_exit_codes_and_paths_relative_to_the_manifest(tmp_path, capsys):
         obj = json.loads(stdout)
         assert rc == 3 and obj["ok"] is False and obj["n_failed"] == 1 and obj["n_ok"] == 1
         failure = [ln for ln in lines if ln.startswith("patient GONE")]
-        assert failure == ["patient GONE: failed: ImageError: hip image 'images/Doe_Jane_hip.dcm' (manifest column "
+        assert failure == ["patient GONE: failed: ImageError: hip image '<hip image>' (manifest column "
                            "'hip') does not exist or is not a file; expected a DXA image file"]
         df = pd.read_csv(out / "results.csv").set_index("patient_id")
         stored = [(out / "results.csv").read_text()] + [p.read_text() for p in (out / "patients").glob("*.json")]
@@ -214,9 +214,9 @@ def test_exit_codes_and_paths_relative_to_the_manifest(tmp_path, capsys):
         if absolute:
             assert df.loc[pid, "hip"] == str(study / "images" / f"{pid}_hip.dcm")
             assert rec["record"]["inputs"]["hip"]["path"] == str(study / "images" / f"{pid}_hip.dcm")
-        else:
-            assert df.loc[pid, "hip"] == f"images/{pid}_hip.dcm" and rec["manifest"]["hip"] == f"images/{pid}_hip.dcm"
-            assert df.loc["GONE", "hip"] == "images/Doe_Jane_hip.dcm"
-            assert not any(str(tmp_path) in t for t in stored), "an absolute path was stored"
+        else:  # no form of a path (issue 21): a file or folder name can hold a patient's name
+            assert df.loc[pid, "hip"] == "<hip image>" and rec["manifest"]["hip"] == "<hip image>"
+            assert df.loc["GONE", "hip"] == "<hip image>"
+            assert not any(w in t for t in stored for w in (str(tmp_path), "Doe_Jane", "images/")), "a path was stored"
             assert "path" not in rec["record"]["inputs"]["hip"]
-        assert not any(str(tmp_path) in ln for ln in lines)
+        assert not any(w in ln for ln in lines for w in (str(tmp_path), "Doe_Jane"))

@@ -61,9 +61,9 @@ def test_phantom_cohort_killed_and_resumed(tmp_path, capsys):
     assert list(df.patient_id) == [r.patient_id for r in rows] + ["BROKEN"]
     broken = df.set_index("patient_id").loc["BROKEN"]
     assert "hip image" in broken.error and "does not exist" in broken.error and broken.error_kind == "refused"
-    # paths relative to the manifest's folder, in the table and in the error text
-    assert broken.hip == "images/nothing.dcm" and "'images/nothing.dcm'" in broken.error
-    assert not df.hip.str.startswith("/").any()
+    # no image path in the table or the error text (a file name can hold a patient's name; issue 21)
+    assert broken.hip == "<hip image>" and "'<hip image>'" in broken.error
+    assert (df.hip == "<hip image>").all()
     assert df[df.status == "ok"].case_hash.str.fullmatch("[0-9a-f]{64}").all()
     ok = df[df.status == "ok"]
     assert (ok.fri_subject_specific_neck > 0).all() and (ok.force_yoshikawa_N > 0).all()

@@ -78,6 +78,8 @@ def test_qa_workflow(scans, tmp_path, capsys):
     out = tmp_path / "export"
     _run(["qa", "export", "--out", str(out), "--db", db], capsys)
     assert sorted(p.name for p in out.iterdir()) == ["audit_log.csv", "decisions.csv"]
+    # patient keys, reviewers' names and their comments: the owner's alone (issue 21)
+    assert {oct(p.stat().st_mode & 0o777) for p in out.iterdir()} == {oct(0o600)}
     with open(out / "decisions.csv", newline="") as f:
         rows = {int(r["id"]): r for r in csv.DictReader(f)}
     assert rows[first["id"]]["reviewer"] == "dr.a" and json.loads(rows[first["id"]]["value"]) == {

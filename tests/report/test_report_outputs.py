@@ -3,6 +3,7 @@ import dataclasses
 import json
 import os
 import shutil
+import stat
 import subprocess
 
 import jsonschema
@@ -81,9 +82,16 @@ def test_identifiers_only_when_asked(tmp_path):
     assert "DEMO^PATIENT" in text and "DEMO^PATIENT" in files["html"].read_text()
     rep = json.loads(files["json"].read_text())
     assert rep["patient"]["identifiers"]["patient_id"] == "DEMO-0001"
-    # read but not asked for in the report: still de-identified
-    files = report.write_report(a, tmp_path / "b")
+    # a report with identifiers is the owner's alone (issue 21), whatever the umask
+    assert {oct(stat.S_IMODE(p.stat().st_mode)) for p in files.values()} == {oct(0o600)}
+    # read but not asked for in the report: still de-identified, and the mode a plain open() gives
+    old = os.umask(0o022)
+    try:
+        files = report.write_report(a, tmp_path / "b")
+    finally:
+        os.umask(old)
     assert "DEMO^PATIENT" not in files["json"].read_text()
+    assert {oct(stat.S_IMODE(p.stat().st_mode)) for p in files.values()} == {oct(0o644)}  # 0o666 & ~0o022
 
 
 def test_crash_while_rendering_writes_nothing(demo, tmp_path, monkeypatch):
@@ -106,11 +114,11 @@ def test_crash_mid_write_leaves_no_partial_file(demo, tmp_path, monkeypatch):
     before = {p.name: p.read_bytes() for p in out.iterdir()}
     real_write = publish._write_staged
 
-    def flaky_write(folder, name, data):
+    def flaky_write(folder, name, data, *mode):
         if name == "report.pdf":
-            real_write(folder, name, data[: len(data) // 2])  # half a PDF on disk, then the crash
+            real_write(folder, name, data[: len(data) // 2], *mode)  # half a PDF on disk, then the crash
             raise OSError("killed mid-export")
-        return real_write(folder, name, data)
+        return real_write(folder, name, data, *mode)
 
     monkeypatch.setattr(publish, "_write_staged", flaky_write)
     with pytest.raises(OSError, match="killed mid-export"):

@@ -418,10 +418,10 @@ def test_a_file_appearing_during_the_write_is_never_swapped_away(b_assessment, a
         _fail_on(monkeypatch, "_renameat2", OSError(errno.EINVAL, "Invalid argument"))
     real = publish._write_staged
 
-    def user_saves_a_file(folder, name, data):
+    def user_saves_a_file(folder, name, data, *mode):
         if not (out / "notes.txt").exists():
             (out / "notes.txt").write_text("saved meanwhile")
-        real(folder, name, data)
+        real(folder, name, data, *mode)
 
     monkeypatch.setattr(publish, "_write_staged", user_saves_a_file)
     expected = {**_snapshot(out), "notes.txt": b"saved meanwhile"}
