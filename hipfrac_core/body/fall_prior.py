@@ -66,6 +66,7 @@ from __future__ import annotations
 import copy
 import json
 import math
+import numbers
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
@@ -162,14 +163,19 @@ class FallPrior:
     # ------------------------------------------------------------------ construction
     @classmethod
     def from_json(cls, path: str | Path | None = None) -> "FallPrior":
-        """Read a prior file (default :data:`DEFAULT_PRIOR_PATH`); refuses unknown schemas and components."""
+        """Read a prior file (default :data:`DEFAULT_PRIOR_PATH`); refuses unknown schemas and components.
+
+        The file is read through :func:`hipfrac_core.json_input.read_json_file`:
+        a directory, a FIFO or a device, a file over 1 MiB or nested over 32
+        deep is refused (:class:`InputError`) before it is read or parsed.
+        """
+        from hipfrac_core.json_input import read_json_file
+
         p = Path(path) if path is not None else DEFAULT_PRIOR_PATH
-        try:
-            d = json.loads(p.read_text())
-        except FileNotFoundError:
-            raise InputError(f"fall prior file {str(p)!r} does not exist") from None
-        except json.JSONDecodeError as e:
-            raise InputError(f"fall prior file {str(p)!r} is not JSON: {e}") from None
+        d = read_json_file(p, what="fall prior file")
+        if not isinstance(d, Mapping):
+            raise InputError(f"fall prior file {str(p)!r} is not a hipfrac fall prior: expected a JSON object with "
+                             f"\"schema\", \"version\" and \"components\", got a JSON {type(d).__name__}")
         return cls.from_dict(d, source_path=str(p))
 
     @classmethod
@@ -182,8 +188,14 @@ class FallPrior:
         if unknown:
             raise InputError(f"unknown fall-prior components {unknown}; expected some of {list(COMPONENTS)}")
         full = {name: dict(comps.get(name, {"enabled": False})) for name in COMPONENTS}
+        scale = d.get("scale", 1.0)
+        if isinstance(scale, bool) or not isinstance(scale, numbers.Real):  # float("2") or True would pass
+            from hipfrac_core.limits import PRIOR_RANGES
+
+            raise InputError(f"scale must be a number in {PRIOR_RANGES['scale'].interval} "
+                             f"({PRIOR_RANGES['scale'].unit}), got {scale!r}")
         return cls(components=full, version=1, description=str(d.get("description", "")),
-                   scale=float(d.get("scale", 1.0)), source_path=source_path)
+                   scale=float(scale), source_path=source_path)
 
     @classmethod
     def default(cls) -> "FallPrior":

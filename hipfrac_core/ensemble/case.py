@@ -51,6 +51,57 @@ def _check_numbers(name: str, value, where: str) -> None:
         raise InputError(f"{where} is a share and must be in [0, 1], got {value!r}")
 
 
+#: Prior numbers the prior's ``scale`` multiplies (FallPrior.members): their range holds for the scaled value.
+_SCALED = ("initial_angles.cv", "initial_rates.sd_deg_s", "kappa.low_deg", "kappa.high_deg", "impact_angle.low_deg",
+           "impact_angle.high_deg", "stt_error.sd_m", "kc_scatter.sd_ln")
+#: Entries FallPrior.resolved derives (the text in the file -> what it is derived from, in the file's keys).
+_DERIVED = {"initial_angles.cv": "Eqs. 4.5-4.7 (\"thesis-volunteers\")",
+            "initial_rates.sd_deg_s": "Eqs. 4.5-4.7 (\"thesis-volunteers\")",
+            "kc_scatter.sd_ln": "kc_scatter.r2 and kc_scatter.sd_ln_stt_fit (\"tables-4.1-4.2\")"}
+
+
+def _leaves(value, key: str):
+    """(dotted key, number) of every number in a component's entry (bools and text are not numbers)."""
+    if isinstance(value, dict):
+        for k, v in value.items():
+            yield from _leaves(v, f"{key}.{k}")
+    elif isinstance(value, numbers.Real) and not isinstance(value, bool):
+        yield key, float(value)
+
+
+def _check_ranges(components, scale: float, *, derived: bool = False) -> None:
+    """Every prior number within its :data:`~hipfrac_core.limits.PRIOR_RANGES` range, as given and as scaled.
+
+    ``derived``: ``components`` are the resolved ones; only the derived
+    entries are checked, and the message says what they were derived from.
+    """
+    from hipfrac_core.limits import prior_range
+
+    for name, comp in components.items():
+        for entry, value in comp.items():
+            top = f"{name}.{entry}"
+            if derived and top not in _DERIVED:
+                continue
+            for key, v in _leaves(value, top):
+                r = prior_range(key)
+                if r is None:
+                    continue  # a number the prior does not use (its sampling ignores it)
+                origin = f" (derived from {_DERIVED[top]})" if derived else ""
+                if not r.contains(v):
+                    raise InputError(f"{key}{origin} must be a number in {r.interval} ({r.unit}), got {v:.6g}")
+                if name == "torque_model" and entry.startswith("stiffness_scale_"):
+                    # drawn as mid + scale (value - mid), mid the middle of the two bounds
+                    mid = 0.5 * (float(comp.get("stiffness_scale_low", v)) + float(comp.get("stiffness_scale_high", v)))
+                    eff = mid + scale * (v - mid)
+                elif r.key in _SCALED:
+                    eff = scale * v
+                else:
+                    continue
+                if not r.contains(eff):
+                    raise InputError(f"{key} = {v:.6g}{origin} at scale {scale:g} spreads to {eff:.6g} ({r.unit}), "
+                                     f"outside {r.interval}; lower scale or {key}")
+
+
 def load_fall_prior(path=None):
     """Read and check a fall prior (``--fall-prior``; None = the bundled default); returns it resolved.
 
@@ -58,7 +109,12 @@ def load_fall_prior(path=None):
     version, component names) the prior is checked before any computing:
     ``enabled`` is true/false, numbers are finite, spreads are >= 0, shares in
     [0, 1], ranges low <= high, and members can be drawn from it for a woman
-    and a man (a missing key or a wrong type is named).  Any failure raises
+    and a man (a missing key or a wrong type is named); every number is
+    within its range of :data:`hipfrac_core.limits.PRIOR_RANGES` (by the
+    prior's own key, e.g. ``kc_scatter.sd_ln``), also when multiplied by
+    ``scale`` and when derived ("tables-4.1-4.2").  The file is read within
+    limits (:func:`hipfrac_core.json_input.read_json_file`: a regular
+    file, <= 1 MiB, nested <= 32 deep).  Any failure raises
     :class:`~hipfrac_core.errors.InputError` naming the file.
     """
 
@@ -81,9 +137,13 @@ def load_fall_prior(path=None):
                            ("drop_height_low_m", "drop_height_high_m")):
                 if lo in comp and hi in comp and comp[lo] > comp[hi]:
                     raise InputError(f"{name}: {lo} ({comp[lo]!r}) must not exceed {hi} ({comp[hi]!r})")
-        if not (math.isfinite(prior.scale) and prior.scale >= 0):
-            raise InputError(f"scale must be a number >= 0, got {prior.scale!r}")
+        from hipfrac_core.limits import PRIOR_RANGES
+
+        PRIOR_RANGES["scale"].check(prior.scale)
+        # every number within its physical range (limits.PRIOR_RANGES), as given, as scaled, and as derived
+        _check_ranges(prior.components, prior.scale)
         resolved = prior.resolved()
+        _check_ranges(resolved.components, prior.scale, derived=True)
         for sex in ("female", "male"):
             for src in ("measured", "estimated from BMI"):
                 centre = Centre(fall=FallOptions(), stt_m=0.03, stt_source=src, sex=sex)
