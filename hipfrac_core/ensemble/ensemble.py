@@ -61,7 +61,7 @@ from hipfrac_core.errors import InputError
 from hipfrac_core.femur.geometry import ROI_NAMES
 
 __all__ = ["run_ensemble", "EnsembleResult", "RoiSummary", "EnsembleContext", "MemberResults", "QUANTILES",
-           "SOBOL_REPLICATES", "METHODS"]
+           "SOBOL_REPLICATES", "METHODS", "EVALUATE_CHUNK", "evaluate_in_chunks"]
 
 QUANTILES = (5, 25, 50, 75, 95)
 SOBOL_REPLICATES = 8
@@ -355,6 +355,33 @@ def _concat_results(a: MemberResults, b: MemberResults) -> MemberResults:
                          fri={c: {r: cat([a.fri[c][r], b.fri[c][r]]) for r in a.fri[c]} for c in a.fri})
 
 
+#: Members evaluated together: the body level's batch integrator holds per-step arrays of every member it
+#: advances (~26 kB per member at its peak), so evaluating 65536 at once peaked at ~2 GB; in slices of this
+#: many the peak is bounded (~50 MB); the body level is the same per member (its step control is per
+#: member), the FRI the same to rounding (the superposition's matrix products round by batch size).
+EVALUATE_CHUNK = 2048
+
+
+def _slice_members(m: Members, sl: slice) -> Members:
+    fb = FallBatch(**{k: np.asarray(getattr(m.falls, k))[sl] for k in _ARRAY_FIELDS}, contact=m.falls.contact,
+                   epsilon_deg=m.falls.epsilon_deg, drop_posture=m.falls.drop_posture)
+    return Members(falls=fb, stt_m=m.stt_m[sl], k_factor=m.k_factor[sl], c_factor=m.c_factor[sl],
+                   impact_angle_deg=m.impact_angle_deg[sl], u=m.u[sl])
+
+
+def evaluate_in_chunks(ctx: "EnsembleContext", m: Members, chunk: int = EVALUATE_CHUNK) -> MemberResults:
+    """:meth:`EnsembleContext.evaluate` of ``m`` in slices of ``chunk`` members (bounded memory).
+
+    The same body-level numbers per member as one call; the FRI the same to rounding.
+    """
+    res = None
+    for start in range(0, m.n, chunk):
+        part = ctx.evaluate(_slice_members(m, slice(start, start + chunk)))
+        res = part if res is None else _concat_results(res, part)
+    assert res is not None  # m.n >= 1: run_ensemble draws at least two members
+    return res
+
+
 def run_ensemble(assessment, n: int = 1000, prior: FallPrior | None = None, seed: int = 0, method: str = "sobol",
                  adaptive: bool = False, *, threshold: float = 1.0, target_se: float = 0.01, n_max: int = 65536,
                  context: EnsembleContext | None = None) -> EnsembleResult:
@@ -392,14 +419,14 @@ def run_ensemble(assessment, n: int = 1000, prior: FallPrior | None = None, seed
     sampler = _Sampler(len(dims), seed, method)
     u, rep = sampler.draw(n)
     members = pr.members(u, ctx.centre)
-    res = ctx.evaluate(members)
+    res = evaluate_in_chunks(ctx, members)
     while adaptive and members.n < n_max:
         _, se = _share_and_se(res.fri["subject_specific"]["neck"], threshold, rep, method)
         if se < target_se:
             break
         u2, rep2 = sampler.draw(min(n, n_max - members.n))
         m2 = pr.members(u2, ctx.centre)
-        res = _concat_results(res, ctx.evaluate(m2))
+        res = _concat_results(res, evaluate_in_chunks(ctx, m2))
         members = _concat_members(members, m2)
         rep = np.concatenate([rep, rep2])
     t2 = time.perf_counter()

@@ -86,3 +86,24 @@ def test_refusals(demo_assessment, demo_context):
 
     with pytest.raises(InputError, match="live assessment"):
         run_ensemble(Assessment.from_dict(demo_assessment.to_dict()), n=8)
+
+
+def test_members_evaluated_in_slices_give_the_same_numbers(demo_context):
+    """Issue 21: run_ensemble evaluates members in slices (bounded memory); each member's numbers are unchanged."""
+    import numpy as np
+
+    from hipfrac_core.body.fall_prior import FallPrior
+    from hipfrac_core.ensemble.ensemble import _Sampler, evaluate_in_chunks
+
+    pr = FallPrior.default().resolved()
+    u, _ = _Sampler(len(pr.dimensions(demo_context.centre)), 3, "sobol").draw(48)
+    m = pr.members(u, demo_context.centre)
+    whole, sliced = demo_context.evaluate(m), evaluate_in_chunks(demo_context, m, chunk=7)
+    for name in ("peak_force_n", "joint_force_n", "impact_velocity_m_s", "impacted", "reused_single_fall"):
+        assert np.array_equal(getattr(whole, name), getattr(sliced, name), equal_nan=name != "impacted"
+                              and name != "reused_single_fall"), name
+    # the body level is per member, bit for bit; the FE superposition's matrix products round by batch size
+    for case, by_roi in whole.fri.items():
+        for roi, x in by_roi.items():
+            assert np.allclose(x, sliced.fri[case][roi], rtol=1e-12, atol=0, equal_nan=True), (case, roi)
+    assert np.ptp(whole.peak_force_n) > 0  # the members differ, so the comparison compares something
