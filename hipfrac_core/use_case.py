@@ -9,7 +9,8 @@ The order is fixed here once:
 
 1. refuse what cannot be used before any computing: the output folder (a
    file, a foreign folder, or another case's report unless ``replace``) and
-   the store's patient key (a hip scan without a DICOM Patient ID and no key);
+   the store's patient key (a hip scan without a DICOM Patient ID and no key,
+   or a store whose key file is missing when the key is to be derived);
 2. assess through the stage graph (a GUI session hands in its own graph, so
    nothing is computed twice);
 3. the fall ensemble when the case's options ask for one -- a precomputed
@@ -130,6 +131,7 @@ def run_case(case: CaseInputs, *, out: str | os.PathLike | None = None, graph: "
              ensemble: Mapping[str, Any] | None = None, sensitivity: bool = False,
              include_identifiers: bool = False, replace: bool = False, db: str | None = None,
              patient_key: str | None = None, patient_id: str | None = None,
+             key_file: str | os.PathLike | None = None,
              before_publish: Callable[["Assessment"], None] | None = None) -> CaseRun:
     """Assess a case, run its ensemble, file its visit and publish its report (module doc for the order).
 
@@ -154,6 +156,9 @@ def run_case(case: CaseInputs, *, out: str | os.PathLike | None = None, graph: "
     patient_key, patient_id : str, optional
         The store's pseudonymous key, or the Patient ID it is derived from
         (default: the hip scan's DICOM Patient ID).
+    key_file : path, optional
+        The store's key file (default: ``HIPFRAC_KEY_FILE``, else the key
+        folder's; :mod:`hipfrac_core.store.keys`).
     before_publish : callable, optional
         Called with the assessment after computing and before anything is
         filed or written (a test's fault injection, a GUI's progress line).
@@ -178,6 +183,11 @@ def run_case(case: CaseInputs, *, out: str | os.PathLike | None = None, graph: "
 
         folder = prepare_output_folder(out, case_hash=case.hash, replace=replace)
     pid = _patient_id_for_store(case, patient_key, patient_id) if db is not None else None
+    if db is not None and pid is not None:  # the key is derived after minutes of computing: refuse a missing one now
+        from hipfrac_core.store import Store
+
+        with Store(db, key_file=key_file) as store:
+            store.require_key()
     graph = graph if graph is not None else StageGraph()
     a = assess(case, graph=graph)
     timing = dict(a.timing_s)
@@ -196,7 +206,7 @@ def run_case(case: CaseInputs, *, out: str | os.PathLike | None = None, graph: "
         before_publish(a)
     visit = trend = None
     if db is not None and a:
-        visit, trend = _file(a, db=db, patient_key=patient_key, patient_id=pid)
+        visit, trend = _file(a, db=db, patient_key=patient_key, patient_id=pid, key_file=key_file)
     files: dict[str, Path] = {}
     if folder is not None:
         from hipfrac_core.report import write_report
@@ -208,7 +218,7 @@ def run_case(case: CaseInputs, *, out: str | os.PathLike | None = None, graph: "
             if visit is not None and visit["new"] and db is not None:  # a visit is filed only with a db
                 from hipfrac_core.store import Store
 
-                with Store(db) as store:
+                with Store(db, key_file=key_file) as store:
                     store.withdraw_assessment(visit["assessment_id"])
             raise
     # case.hash is a.case_hash: assess() records the case's own hash
@@ -216,14 +226,14 @@ def run_case(case: CaseInputs, *, out: str | os.PathLike | None = None, graph: "
                    warnings=tuple(dict.fromkeys(warnings)), timing_s=timing)
 
 
-def _file(a: "Assessment", *, db: str, patient_key: str | None, patient_id: str | None
-          ) -> tuple[dict[str, Any], "Trend"]:
+def _file(a: "Assessment", *, db: str, patient_key: str | None, patient_id: str | None,
+          key_file: str | os.PathLike | None) -> tuple[dict[str, Any], "Trend"]:
     """File the visit once per case hash; the visit and the patient's trend (this visit marked)."""
     from hipfrac_core.report import Trend
     from hipfrac_core.store import Store
     from hipfrac_core.store.visits import file_visit, visit_rows
 
-    with Store(db) as store:
+    with Store(db, key_file=key_file) as store:
         v = file_visit(store, a, patient_key=patient_key, patient_id=patient_id)
         rows = visit_rows(store, v.patient_key)
     trend = Trend.from_history(rows, current_case_hash=a.case_hash)

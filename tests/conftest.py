@@ -15,14 +15,23 @@ file still works.  Every reason a test is slow is also a marker of its own
 (``browser``, ``notebook``, ``catalogue``, ``dask``, ``postgres``), so
 ``-m "not browser"`` etc. select by cause; all are registered in
 ``pyproject.toml`` (``--strict-markers``).
+
+It also keeps the tests' case-store keys out of the user's home: every store
+a test creates writes its pseudonymisation key file into one temporary key
+folder (``HIPFRAC_KEY_DIR``, set for the whole session so that the CLI and
+notebook subprocesses inherit it), and a ``HIPFRAC_KEY_FILE`` of the
+developer's environment is ignored.
 """
 from __future__ import annotations
 
 import inspect
+import os
 import re
 from pathlib import Path
 
 import pytest
+
+from hipfrac_core.store.keys import KEY_DIR_ENV, KEY_FILE_ENV
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -135,3 +144,24 @@ def pytest_collection_modifyitems(config, items):
             if why != "slow":
                 item.add_marker(getattr(pytest.mark, why))
             item.add_marker(pytest.mark.slow)
+
+
+@pytest.fixture(scope="session", autouse=True)
+def private_key_folder(tmp_path_factory):
+    """The key folder of every store the tests make: a temporary one, never ``~/.config/hipfrac/keys``.
+
+    Session-scoped and set in ``os.environ`` itself (not ``monkeypatch``):
+    module fixtures that create stores run after it, and subprocesses inherit it.
+    """
+    folder = tmp_path_factory.mktemp("hipfrac-keys")
+    saved = {k: os.environ.get(k) for k in (KEY_DIR_ENV, KEY_FILE_ENV)}
+    os.environ[KEY_DIR_ENV] = str(folder)
+    os.environ.pop(KEY_FILE_ENV, None)
+    try:
+        yield folder
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v

@@ -27,7 +27,14 @@ from __future__ import annotations
 
 import argparse
 
-from hipfrac_core.cli.common import emit_json, load_cli_image, parse_head_circle, positive_number, stt_option_m
+from hipfrac_core.cli.common import (
+    add_key_file_option,
+    emit_json,
+    load_cli_image,
+    parse_head_circle,
+    positive_number,
+    stt_option_m,
+)
 from hipfrac_core.errors import InputError
 
 __all__ = ["register", "run", "add_option_arguments", "options_from_args", "assess_and_report",
@@ -146,6 +153,7 @@ def register(sub) -> None:
     h.add_argument("--patient", default=None, metavar="KEY",
                    help="pseudonymous patient key in the store (default: a keyed hash of the DICOM Patient ID; "
                         "the ID itself is never stored)")
+    add_key_file_option(h)
     p.add_argument("--out", required=True, metavar="DIR", help="output folder for the report files")
     p.add_argument("--replace", action="store_true",
                    help="replace a report of another case in --out (without it such a folder is refused)")
@@ -155,7 +163,7 @@ def register(sub) -> None:
 
 def assess_and_report(patient, *, options, corrections, out, include_identifiers: bool, as_json: bool,
                       sensitivity: bool = False, db=None, patient_key: str | None = None,
-                      replace: bool = False) -> int:
+                      replace: bool = False, key_file: str | None = None) -> int:
     """Run the one use case (:func:`hipfrac_core.use_case.run_case`) and print its summary; the exit code.
 
     Returns 0, or 1 when a step of the assessment failed (the report says
@@ -168,7 +176,7 @@ def assess_and_report(patient, *, options, corrections, out, include_identifiers
 
     case = CaseInputs(patient, options, tuple(corrections))
     run = run_case(case, out=out, sensitivity=sensitivity, include_identifiers=include_identifiers,
-                   replace=replace, db=db, patient_key=patient_key)
+                   replace=replace, db=db, patient_key=patient_key, key_file=key_file)
     a, summary = run.assessment, run.to_dict()
     if as_json:
         emit_json(summary)
@@ -230,4 +238,4 @@ def run(args) -> int:
     return assess_and_report(patient, options=options, corrections=corrections, out=out,
                              include_identifiers=bool(args.include_identifiers), as_json=args.json,
                              sensitivity=bool(args.sensitivity), db=args.db, patient_key=args.patient,
-                             replace=bool(args.replace))
+                             replace=bool(args.replace), key_file=args.key_file)

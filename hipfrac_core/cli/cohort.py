@@ -29,7 +29,7 @@ also a store hipfrac cannot open, e.g. one written by a newer hipfrac);
 """
 from __future__ import annotations
 
-from hipfrac_core.cli.common import emit_json, fail
+from hipfrac_core.cli.common import add_key_file_option, emit_json, fail
 
 __all__ = ["register", "run", "EXIT_FAILED_PATIENTS"]
 
@@ -61,6 +61,7 @@ def register(sub) -> None:
                    help="case store (a SQLite file or a postgresql:// URL, as hipfrac qa) whose segmentation "
                         "reviews decide each scan: corrected -> its corrections, rejected -> not assessed; new "
                         "assessments join the patients' history")
+    add_key_file_option(p)
     eng = p.add_mutually_exclusive_group()
     eng.add_argument("--workers", type=int, default=2, metavar="N",
                      help="LocalCluster worker processes (0 = in-process, no Dask); default 2")
@@ -97,7 +98,8 @@ def run(args) -> int:
         if args.db is not None:
             from hipfrac_core.cohort.reviews import open_store
 
-            store = open_store(args.db)
+            store = open_store(args.db, key_file=args.key_file)
+            store.require_key()  # every row is looked up by its Patient ID's key: refused before any work
         res = run_cohort(rows, args.out, options=options, workers=args.workers, scheduler=args.scheduler,
                          processes=not args.threads, fmt=args.format, retry_failed=args.retry_failed,
                          progress=not args.no_progress, manifest_dir=Path(args.manifest).resolve().parent,

@@ -20,7 +20,8 @@ from typing import Any
 from hipfrac_core.errors import ImageError, InputError
 
 __all__ = ["emit_json", "fail", "os_error_message", "parse_floats", "parse_head_circle", "positive_number",
-           "non_negative_number", "stt_option_m", "mm_option_m", "load_cli_image", "add_output_options"]
+           "non_negative_number", "stt_option_m", "mm_option_m", "load_cli_image", "add_output_options",
+           "add_key_file_option"]
 
 
 def emit_json(obj: Any) -> None:
@@ -174,6 +175,14 @@ def load_cli_image(path, *, scan_type: str, spacing_mm: float | None = None, sid
 
 
 # ------------------------------------------------------------------ shared option groups
+def add_key_file_option(p) -> None:
+    """``--key-file``, beside every ``--db``: the case store's pseudonymisation key (:mod:`hipfrac_core.store.keys`)."""
+    p.add_argument("--key-file", default=None, metavar="FILE",
+                   help="the case store's pseudonymisation key file (mode 0600; never inside the database); "
+                        "default $HIPFRAC_KEY_FILE, else the store's key in ~/.config/hipfrac/keys/ (a new "
+                        "store writes its key there)")
+
+
 def add_output_options(p) -> None:
     """The output options every phantom kind shares (--out, --png, --truth, --json)."""
     p.add_argument("--out", required=True, metavar="FILE.dcm", help="DICOM file to write")

@@ -10,13 +10,13 @@ peak impact force) -- see :func:`visit_rows`, which the report's trend and
 the GUI read too.  The
 patient is the pseudonymous key the store uses (``hipfrac qa add`` prints
 it); ``--patient-id`` derives it from a DICOM Patient ID with the store's
-salt (the ID is not stored).
+key (``--key-file``; the ID is not stored).
 """
 from __future__ import annotations
 
 import argparse
 
-from hipfrac_core.cli.common import emit_json
+from hipfrac_core.cli.common import add_key_file_option, emit_json
 
 __all__ = ["register", "run"]
 
@@ -28,6 +28,7 @@ def register(sub) -> None:
     p.add_argument("--patient-id", default=None, help="derive the key from this DICOM Patient ID instead")
     p.add_argument("--db", default="./hipfrac.sqlite", metavar="PATH|URL",
                    help="case store: a SQLite file (default ./hipfrac.sqlite) or a postgresql:// URL")
+    add_key_file_option(p)
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.set_defaults(func=run)
 
@@ -39,7 +40,7 @@ def run(args: argparse.Namespace) -> int:
 
     if (args.patient_key is None) == (args.patient_id is None):
         raise InputError("give either PATIENT_KEY or --patient-id (one of the two)")
-    with Store(args.db) as store:
+    with Store(args.db, key_file=args.key_file) as store:
         key = args.patient_key or store.patient_key(args.patient_id)
         rows = visit_rows(store, key)
     if args.json:

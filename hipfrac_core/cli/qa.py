@@ -1,7 +1,9 @@
 """``hipfrac qa ...``: the segmentation QA workstation on the case store (issue 14).
 
 Subcommands (every one takes ``--db PATH|postgresql://...``, default
-``./hipfrac.sqlite``, and ``--json``):
+``./hipfrac.sqlite``, ``--key-file FILE`` -- the store's pseudonymisation
+key, needed only where a patient key is derived from a Patient ID -- and
+``--json``):
 
 ``add HIP_IMAGE``
     segment automatically, flag (:mod:`hipfrac_core.qa.flags`), store the
@@ -49,7 +51,7 @@ from __future__ import annotations
 
 import argparse
 
-from hipfrac_core.cli.common import emit_json, parse_head_circle, positive_number
+from hipfrac_core.cli.common import add_key_file_option, emit_json, parse_head_circle, positive_number
 
 __all__ = ["register", "run_add", "run_queue", "run_review", "run_status", "run_export", "run_measure",
            "run_agreement"]
@@ -58,6 +60,7 @@ __all__ = ["register", "run_add", "run_queue", "run_review", "run_status", "run_
 def _db_option(p) -> None:
     p.add_argument("--db", default="./hipfrac.sqlite", metavar="PATH|URL",
                    help="case store: a SQLite file (default ./hipfrac.sqlite) or a postgresql:// URL")
+    add_key_file_option(p)
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
 
 
@@ -143,7 +146,7 @@ def register(sub) -> None:
 def _store(args, **kw):
     from hipfrac_core.store import Store
 
-    return Store(args.db, **kw)
+    return Store(args.db, key_file=args.key_file, **kw)
 
 
 def run_add(args: argparse.Namespace) -> int:

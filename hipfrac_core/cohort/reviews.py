@@ -149,8 +149,9 @@ def _utc_text(iso: str | None) -> str:
     return t.strftime("%Y-%m-%d %H:%M:%S")
 
 
-def open_store(db: str | os.PathLike):
-    """The case store at ``db``; a store hipfrac cannot open is a one-line :class:`StoreError`.
+def open_store(db: str | os.PathLike, *, key_file: str | os.PathLike | None = None):
+    """The case store at ``db`` (its key: ``key_file``, :class:`~hipfrac_core.store.Store`); a store hipfrac
+    cannot open is a one-line :class:`StoreError`.
 
     A store written by a newer hipfrac is refused by :class:`~hipfrac_core.store.Store`
     itself; a file that is not a database, or a server that cannot be
@@ -161,7 +162,7 @@ def open_store(db: str | os.PathLike):
     from hipfrac_core.store import Store
 
     try:
-        return Store(db)
+        return Store(db, key_file=key_file)
     except DBAPIError as e:
         why = str(getattr(e, "orig", None) or e).strip().splitlines()
         raise StoreError(f"cannot open the case store {os.fspath(db)!r} ({why[0] if why else type(e).__name__}); "

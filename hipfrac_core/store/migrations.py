@@ -13,6 +13,15 @@ Migrations
     ``review_items.comment`` (the reviewer's free-text note) and the
     ``measurements`` table (reviewer measurements for inter-reader
     agreement).
+2 -> 3
+    the patient-key salt leaves the database (issue 21): anyone holding the
+    file could otherwise hash every possible Patient ID and reverse every
+    pseudonym.  The salt is written, unchanged, to the store's key file
+    (:mod:`.keys`; mode 0600) -- so the same Patient ID keeps its pseudonym
+    -- and its ``settings`` row is replaced by ``store_id`` and
+    ``key_check``, in the transaction that records version 3.  A key file
+    that cannot be written, or one holding another key, stops the migration
+    with the store unchanged.
 """
 from __future__ import annotations
 
@@ -20,16 +29,23 @@ import datetime as _dt
 import secrets
 from typing import Callable
 
-from sqlalchemy import DDL, Connection, insert, inspect, select
+from sqlalchemy import DDL, Connection, delete, insert, inspect, select
 from sqlalchemy import func as sa_func
 
 from hipfrac_core._version import __version__
+from hipfrac_core.errors import StoreError
+from hipfrac_core.store import keys as kf
 from hipfrac_core.store.schema import SCHEMA_VERSION, metadata_for
 
-__all__ = ["MIGRATIONS", "SALT_KEY", "create_schema", "current_version", "upgrade", "utc_now"]
+__all__ = ["MIGRATIONS", "SALT_KEY", "STORE_ID_KEY", "KEY_CHECK_KEY", "create_schema", "current_version",
+           "upgrade", "utc_now", "read_settings"]
 
-#: settings key of the patient-key HMAC salt.
+#: settings key of the patient-key HMAC salt in stores of schema 1 and 2 (version 3 moved it out).
 SALT_KEY = "patient_key_salt"
+#: settings key of the store's id (names its key file; not secret), schema 3.
+STORE_ID_KEY = "store_id"
+#: settings key of the key's check value (:func:`.keys.key_check`), schema 3.
+KEY_CHECK_KEY = "key_check"
 
 
 def utc_now() -> str:
@@ -50,41 +66,73 @@ def _mark(conn: Connection, version: int) -> None:
     conn.execute(insert(t).values(version=version, applied_utc=utc_now(), software_version=__version__))
 
 
-def create_schema(conn: Connection, version: int = SCHEMA_VERSION) -> None:
-    """Create an empty store of schema ``version`` (tables, triggers, salt, version row) in ``conn``.
+def read_settings(conn: Connection) -> dict[str, str]:
+    """The ``settings`` table as a dict."""
+    t = metadata_for(1).tables["settings"]
+    return {k: v for k, v in conn.execute(select(t.c.key, t.c.value))}
 
-    ``version`` below :data:`SCHEMA_VERSION` makes an older store (tests of
-    the migrations do this).
+
+def create_schema(conn: Connection, version: int = SCHEMA_VERSION, *, keys: kf.KeySource | None = None) -> None:
+    """Create an empty store of schema ``version`` (tables, triggers, key settings, version rows) in ``conn``.
+
+    From version 3 the key is ``keys``' (:meth:`.keys.KeySource.create`:
+    a new key file, or the named one) and the table holds only the store id
+    and the check value.  ``version`` below 3 makes an older store as older
+    hipfrac wrote it, the salt in ``settings`` (tests of the migrations do this).
     """
     md = metadata_for(version)
     md.create_all(conn)
-    conn.execute(insert(md.tables["settings"]).values(key=SALT_KEY, value=secrets.token_hex(32)))
+    t = md.tables["settings"]
+    if version < 3:
+        conn.execute(insert(t).values(key=SALT_KEY, value=secrets.token_hex(32)))
+    else:
+        store_id = kf.new_store_id()
+        key = (keys if keys is not None else kf.KeySource()).create(store_id)
+        conn.execute(insert(t), [{"key": STORE_ID_KEY, "value": store_id},
+                                 {"key": KEY_CHECK_KEY, "value": kf.key_check(key, store_id)}])
     for v in range(1, version + 1):
         _mark(conn, v)
 
 
-def _v1_to_v2(conn: Connection) -> None:
+def _v1_to_v2(conn: Connection, keys: kf.KeySource) -> None:
     conn.execute(DDL("ALTER TABLE review_items ADD COLUMN comment TEXT"))
     metadata_for(2).tables["measurements"].create(conn)
 
 
-#: target version -> the function that brings a store of the version before to it.
-MIGRATIONS: dict[int, Callable[[Connection], None]] = {2: _v1_to_v2}
+def _v2_to_v3(conn: Connection, keys: kf.KeySource) -> None:
+    t = metadata_for(2).tables["settings"]
+    salt = read_settings(conn).get(SALT_KEY)
+    if salt is None:
+        raise StoreError("the store (schema version 2) has no patient-key salt in its settings table; expected a "
+                         "hipfrac store as hipfrac wrote it")
+    key = bytes.fromhex(salt)  # the HMAC key of every pseudonym so far, kept as it is
+    store_id = kf.migrated_store_id(key)
+    keys.adopt(store_id, key)  # written (0600) before the salt is deleted: the key is never only in memory
+    conn.execute(delete(t).where(t.c.key == SALT_KEY))
+    conn.execute(insert(t), [{"key": STORE_ID_KEY, "value": store_id},
+                             {"key": KEY_CHECK_KEY, "value": kf.key_check(key, store_id)}])
 
 
-def upgrade(conn: Connection, target: int = SCHEMA_VERSION) -> list[int]:
+#: target version -> the function that brings a store of the version before to it (with the store's key source).
+MIGRATIONS: dict[int, Callable[[Connection, kf.KeySource], None]] = {2: _v1_to_v2, 3: _v2_to_v3}
+
+
+def upgrade(conn: Connection, target: int = SCHEMA_VERSION, *, keys: kf.KeySource | None = None) -> list[int]:
     """Apply the migrations from the store's version up to ``target``; return the versions applied.
 
-    Raises ``ValueError`` when the store is newer than ``target`` or is not a store.
+    ``keys`` is where a migration that moves the key out writes it (default:
+    :class:`.keys.KeySource` of the environment).  Raises ``ValueError`` when
+    the store is newer than ``target`` or is not a store.
     """
     have = current_version(conn)
     if have is None:
         raise ValueError("the database holds no hipfrac store (no schema_version table)")
     if have > target:
         raise ValueError(f"the store is schema version {have}, newer than this hipfrac's {target}")
+    keys = keys if keys is not None else kf.KeySource()
     done = []
     for v in range(have + 1, target + 1):
-        MIGRATIONS[v](conn)
+        MIGRATIONS[v](conn, keys)
         _mark(conn, v)
         done.append(v)
     return done

@@ -5,10 +5,12 @@ Version 1 (the first released store)
 ``schema_version``
     one row per applied schema version (version, UTC time, software version);
 ``settings``
-    key/value facts of the store: the random salt of the patient-key HMAC;
+    key/value facts of the store: the random salt of the patient-key HMAC
+    (versions 1 and 2; version 3 moved it to a key file outside the
+    database and keeps the store's id and the key's check value here);
 ``patients``
     ``patient_key`` (pseudonymous: the caller's key, or HMAC-SHA256 of the
-    DICOM Patient ID with the store's salt); ``identifiers_json`` only when
+    DICOM Patient ID with the store's key); ``identifiers_json`` only when
     the caller opted in;
 ``scans``
     image SHA-256, kind (hip / whole_body), side, spacing, acquisition date
@@ -29,7 +31,8 @@ Version 1 (the first released store)
 
 Version 2 adds ``review_items.comment`` and the ``measurements`` table
 (reviewer measurements of a segmentation's quantities, for inter-reader
-agreement).
+agreement).  Version 3 has the tables of version 2: only what ``settings``
+holds changed (:mod:`.migrations`).
 
 Times are ISO 8601 UTC strings (``2026-12-15T20:47:29.123456+00:00``): the
 same text on both engines, sortable, and never converted to local time.
@@ -59,7 +62,7 @@ from sqlalchemy import (
 __all__ = ["SCHEMA_VERSION", "REVIEW_STATUSES", "metadata_for", "APPEND_ONLY_MESSAGE"]
 
 #: The schema version this hipfrac writes (older stores are upgraded by :mod:`.migrations`).
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 
 #: Status of a review item.
 REVIEW_STATUSES = ("open", "accepted", "corrected", "rejected")
@@ -89,9 +92,9 @@ def _audit_triggers(table: Table) -> None:
 
 
 def metadata_for(version: int = SCHEMA_VERSION) -> MetaData:
-    """The tables of schema ``version`` (1 or 2) as a fresh :class:`~sqlalchemy.MetaData`."""
-    if version not in (1, 2):
-        raise ValueError(f"unknown store schema version {version}; expected 1 or 2")
+    """The tables of schema ``version`` (1, 2 or 3) as a fresh :class:`~sqlalchemy.MetaData`."""
+    if version not in (1, 2, 3):
+        raise ValueError(f"unknown store schema version {version}; expected 1, 2 or 3")
     md = MetaData()
     Table("schema_version", md,
           Column("version", Integer, primary_key=True, autoincrement=False),

@@ -4,9 +4,14 @@ One :class:`Store` object over a SQLite file or a PostgreSQL database
 (:mod:`.engine`), tables in :mod:`.schema`.  What it promises:
 
 * **Pseudonymous by default.**  A patient is a ``patient_key``: the
-  caller's, or HMAC-SHA256 of the DICOM Patient ID under a random salt kept
-  in the store (the same ID gives the same key in this store, and no key can
-  be reversed or recomputed without the store).  Identifiers are written
+  caller's, or HMAC-SHA256 of the DICOM Patient ID under the store's random
+  key, which is kept *outside* the database in a key file only its owner can
+  read (:mod:`.keys`: ``--key-file``, ``HIPFRAC_KEY_FILE`` or the user's
+  key folder).  The same ID gives the same key in this store; the database
+  alone cannot reverse or recompute a key.  A store opened without its key
+  file works for everything but deriving keys (:meth:`Store.patient_key`
+  refuses, naming where the file is expected); no new key is ever made
+  for an existing store.  Identifiers are written
   only with ``store_identifiers=True``; reports are stored as
   :meth:`Assessment.to_dict` writes them (no patient ID, no paths); scan
   paths only relative to an ``image_root``.
@@ -32,29 +37,26 @@ One :class:`Store` object over a SQLite file or a PostgreSQL database
   software version, case hash); the database refuses to update or delete
   audit rows (triggers, :mod:`.schema`).
 * **Upgrades.**  Opening an older store applies :mod:`.migrations` (and
-  logs it); a newer store is refused.
+  logs it; from schema 2 the salt moves out of the database into the key
+  file, pseudonyms unchanged); a newer store is refused.
 
 >>> import tempfile, pathlib
 >>> with tempfile.TemporaryDirectory() as d:
-...     s = Store(pathlib.Path(d) / "h.sqlite")
+...     s = Store(pathlib.Path(d) / "h.sqlite", key_file=pathlib.Path(d) / "h.key")  # the key: not in h.sqlite
 ...     k = s.add_patient(patient_id="PAT-1")
-...     (k.startswith("hmac-"), k == s.patient_key("PAT-1"), s.schema_version)
+...     (k.startswith("hmac-"), k == s.patient_key("PAT-1"), s.schema_version, oct((pathlib.Path(d) / "h.key").stat().st_mode & 0o777))
 ...     s.close()
-(True, True, 2)
+(True, True, 3, '0o600')
 """
 from __future__ import annotations
 
-import datetime as _dt
-import hashlib
-import hmac
 import json
 import math
 import os
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
 
-from sqlalchemy import CursorResult, delete, insert, select, update
+from sqlalchemy import delete, insert, select, update
 from sqlalchemy import exc as sa_exc
 from sqlalchemy import inspect as sa_inspect
 
@@ -63,8 +65,19 @@ from hipfrac_core.case import image_fingerprint
 from hipfrac_core.errors import ConflictError, InputError, StoreError
 from hipfrac_core.imaging.image import DXAImage
 from hipfrac_core.io_utils import to_jsonable
+from hipfrac_core.store import keys as kf
 from hipfrac_core.store import migrations as mg
 from hipfrac_core.store.engine import DEFAULT_DB, make_engine, open_error
+from hipfrac_core.store.records import (
+    AuditEntry,
+    ReviewItem,
+    automatic_of,
+    dumps,
+    iso_date,
+    loads,
+    new_id,
+    without_dates,
+)
 from hipfrac_core.store.schema import REVIEW_STATUSES, SCHEMA_VERSION, metadata_for
 
 __all__ = ["StoreError", "ConflictError", "ReviewItem", "AuditEntry", "Store", "SYSTEM_USER", "UNDO_WHAT"]
@@ -74,88 +87,6 @@ SYSTEM_USER = "hipfrac"
 
 #: ``what`` of an undo's audit row (before ": <restored status>").
 UNDO_WHAT = "undo"
-
-
-
-
-def _new_id(res: CursorResult) -> int:
-    """The autoincrement id of the row an INSERT just wrote."""
-    pk = res.inserted_primary_key
-    if pk is None:
-        raise StoreError("the database returned no id for the row just inserted")
-    return int(pk[0])
-
-
-def _dumps(value: Any) -> str | None:
-    return None if value is None else json.dumps(to_jsonable(value), sort_keys=True, allow_nan=False)
-
-
-def _loads(text: str | None) -> Any:
-    return None if text is None else json.loads(text)
-
-
-@dataclass(frozen=True)
-class ReviewItem:
-    """A segmentation under review as it was when opened (``version`` is what a save checks)."""
-
-    id: int
-    segmentation_id: int
-    scan_id: int
-    status: str
-    version: int
-    priority: float
-    qa_flags: Mapping[str, Any]
-    case_hash: str | None
-    reviewer: str | None = None
-    updated_utc: str | None = None
-    value: Any = None
-    comment: str | None = None
-    patient_key: str | None = None
-
-    def to_dict(self) -> dict[str, Any]:
-        return {"id": self.id, "segmentation_id": self.segmentation_id, "scan_id": self.scan_id,
-                "status": self.status, "version": self.version, "priority": self.priority,
-                "qa_flags": dict(self.qa_flags), "case_hash": self.case_hash, "reviewer": self.reviewer,
-                "updated_utc": self.updated_utc, "value": self.value, "comment": self.comment,
-                "patient_key": self.patient_key}
-
-
-@dataclass(frozen=True)
-class AuditEntry:
-    """One row of the append-only audit log."""
-
-    id: int
-    who: str
-    at_utc: str
-    what: str
-    review_item_id: int | None
-    automatic_value: Any
-    new_value: Any
-    software_version: str
-    case_hash: str | None
-
-    def to_dict(self) -> dict[str, Any]:
-        return {"id": self.id, "who": self.who, "at_utc": self.at_utc, "what": self.what,
-                "review_item_id": self.review_item_id, "automatic_value": self.automatic_value,
-                "new_value": self.new_value, "software_version": self.software_version,
-                "case_hash": self.case_hash}
-
-
-def _date(value: Any, name: str) -> str | None:
-    """``YYYY-MM-DD`` from a date, datetime, ISO text or DICOM ``YYYYMMDD`` (None passes)."""
-    if value is None or value == "":
-        return None
-    if isinstance(value, _dt.datetime):
-        return value.date().isoformat()
-    if isinstance(value, _dt.date):
-        return value.isoformat()
-    text = str(value).strip()
-    for fmt in ("%Y-%m-%d", "%Y%m%d"):
-        try:
-            return _dt.datetime.strptime(text[:10] if fmt == "%Y-%m-%d" else text[:8], fmt).date().isoformat()
-        except ValueError:
-            continue
-    raise InputError(f"{name} must be a date (YYYY-MM-DD or DICOM YYYYMMDD), got {value!r}")
 
 
 class Store:
@@ -169,6 +100,19 @@ class Store:
     upgrade : bool
         Apply the migrations when the store is older than this hipfrac
         (default); False refuses an older store.
+    key_file : path, optional
+        The store's key file (``--key-file``); default ``HIPFRAC_KEY_FILE``,
+        else ``<store_id>.key`` in the user's key folder (:mod:`.keys`).  A
+        new store writes its key there (a named file that exists is used).
+
+    Attributes
+    ----------
+    store_id : str
+        The store's id (not secret; names its key file in the key folder).
+    key_path : Path
+        Where the store's key file is expected.
+    has_key : bool
+        Whether the key was found (without it :meth:`patient_key` refuses).
 
     Raises
     ------
@@ -176,18 +120,22 @@ class Store:
         A store newer than this hipfrac, or an older one with ``upgrade=False``;
         a database that cannot be reached or read (no server, wrong password,
         host, port or database, a file that is not a database), in one line
-        that names the store without its password.
+        that names the store without its password; a key file that cannot be
+        used (a link, not a regular file, readable by others, no key in it,
+        another store's key) or, for a new store or a migration, written.
     OutputError
         A SQLite file that cannot be created.
     """
 
     def __init__(self, db: str | os.PathLike = DEFAULT_DB, *, image_root: str | os.PathLike | None = None,
-                 upgrade: bool = True):
+                 upgrade: bool = True, key_file: str | os.PathLike | None = None):
+        keys = kf.KeySource(key_file)
+        keys.check_named()  # a named key file that cannot be used is refused before the store is touched
         self.engine = make_engine(db)
         self.image_root = None if image_root is None else Path(image_root).resolve()
         self.tables = metadata_for(SCHEMA_VERSION).tables
         try:
-            self._salt = self._open(upgrade)
+            self._open(upgrade, keys)
         except (sa_exc.OperationalError, sa_exc.InterfaceError) as e:  # no server, wrong password/host/db
             self.engine.dispose()
             raise StoreError(open_error(db, e)) from None
@@ -200,32 +148,48 @@ class Store:
             self.engine.dispose()  # a refused or failed open leaves no connection behind
             raise
 
-    def _open(self, upgrade: bool) -> bytes:
-        """Create, check or upgrade the schema (one transaction); return the patient-key salt."""
-        with self.engine.begin() as conn:
-            have = mg.current_version(conn)
-            if have is None:
-                others = sorted(sa_inspect(conn).get_table_names())
-                if others:  # someone else's database: nothing of ours is written into it
-                    raise StoreError(f"the database holds tables that are not a hipfrac store ({', '.join(others[:5])}"
-                                     f"{', ...' if len(others) > 5 else ''}); expected a hipfrac case store or an "
-                                     "empty database")
-                mg.create_schema(conn)
-            elif have > SCHEMA_VERSION:
-                raise StoreError(f"the store is schema version {have}, written by a newer hipfrac; this "
-                                 f"hipfrac {__version__} knows versions up to {SCHEMA_VERSION}")
-            elif have < SCHEMA_VERSION:
-                if not upgrade:
-                    raise StoreError(f"the store is schema version {have}; open it with upgrade=True to "
-                                     f"migrate it to version {SCHEMA_VERSION}")
-                done = mg.upgrade(conn)
-                self._audit(conn, who=SYSTEM_USER, what="schema upgraded",
-                            automatic={"schema_version": have}, new={"schema_version": done[-1]})
-            salt = conn.execute(select(self.tables["settings"].c.value).where(
-                self.tables["settings"].c.key == mg.SALT_KEY)).scalar_one()
-        return bytes.fromhex(salt)
+    def _open(self, upgrade: bool, keys: kf.KeySource) -> None:
+        """Create, check or upgrade the schema (one transaction); then find the store's key."""
+        try:
+            with self.engine.begin() as conn:
+                have = mg.current_version(conn)
+                if have is None:
+                    others = sorted(sa_inspect(conn).get_table_names())
+                    if others:  # someone else's database: nothing of ours is written into it
+                        raise StoreError(f"the database holds tables that are not a hipfrac store ("
+                                         f"{', '.join(others[:5])}{', ...' if len(others) > 5 else ''}); expected "
+                                         "a hipfrac case store or an empty database")
+                    mg.create_schema(conn, keys=keys)
+                elif have > SCHEMA_VERSION:
+                    raise StoreError(f"the store is schema version {have}, written by a newer hipfrac; this "
+                                     f"hipfrac {__version__} knows versions up to {SCHEMA_VERSION}")
+                elif have < SCHEMA_VERSION:
+                    if not upgrade:
+                        raise StoreError(f"the store is schema version {have}; open it with upgrade=True to "
+                                         f"migrate it to version {SCHEMA_VERSION}")
+                    done = mg.upgrade(conn, keys=keys)
+                    self._audit(conn, who=SYSTEM_USER, what="schema upgraded",
+                                automatic={"schema_version": have}, new={"schema_version": done[-1]})
+                settings = mg.read_settings(conn)
+        except BaseException:
+            keys.undo()  # a new store's key file goes with the store that was not created
+            raise
+        store_id, check = settings.get(mg.STORE_ID_KEY), settings.get(mg.KEY_CHECK_KEY)
+        if not store_id or not check:
+            raise StoreError("the store's settings table has no store id or key check value; expected a hipfrac "
+                             f"store of schema version {SCHEMA_VERSION} as hipfrac wrote it")
+        self.store_id: str = store_id
+        self.key_path: Path = keys.path(store_id)
+        # None: the store works, but derives no patient key (a new key would give known patients new pseudonyms)
+        self._key = keys.load(store_id, check)
+        self._no_key = kf.missing_key_message(self.key_path, keys.source, store_id)
 
-    # -- housekeeping -----------------------------------------------------------
+    @property
+    def has_key(self) -> bool:
+        """Whether the store's key file was found (without it no patient key is derived)."""
+        return self._key is not None
+
+        # -- housekeeping -----------------------------------------------------------
     def close(self) -> None:
         """Release the database connections."""
         self.engine.dispose()
@@ -245,12 +209,28 @@ class Store:
         return version
 
     # -- patients -----------------------------------------------------------------
+    def require_key(self) -> None:
+        """Refuse (:class:`StoreError`, naming where the key file is expected) when the store's key is missing.
+
+        For a caller that will need a patient key later, to refuse before any work.
+        """
+        if self._key is None:
+            raise StoreError(self._no_key)
+
     def patient_key(self, patient_id: str) -> str:
-        """The pseudonymous key of a DICOM Patient ID in this store (HMAC-SHA256 under the store's salt)."""
+        """The pseudonymous key of a DICOM Patient ID in this store (HMAC-SHA256 under the store's key).
+
+        Raises
+        ------
+        StoreError
+            The store's key file was not found (the message says where it is expected).
+        """
         pid = str(patient_id).strip()
         if not pid:
             raise InputError("the Patient ID is empty; expected the DICOM Patient ID or an explicit patient key")
-        return "hmac-" + hmac.new(self._salt, pid.encode("utf-8"), hashlib.sha256).hexdigest()
+        if self._key is None:
+            raise StoreError(self._no_key)
+        return kf.pseudonym(self._key, pid)
 
     def add_patient(self, patient_key: str | None = None, *, patient_id: str | None = None,
                     identifiers: Mapping[str, str] | None = None, store_identifiers: bool = False) -> str:
@@ -278,17 +258,17 @@ class Store:
         with self.engine.begin() as conn:
             row = conn.execute(select(t.c.patient_key).where(t.c.patient_key == key)).first()
             if row is None:
-                conn.execute(insert(t).values(patient_key=key, identifiers_json=_dumps(ident) if ident else None,
+                conn.execute(insert(t).values(patient_key=key, identifiers_json=dumps(ident) if ident else None,
                                               created_utc=mg.utc_now()))
             elif ident:
-                conn.execute(update(t).where(t.c.patient_key == key).values(identifiers_json=_dumps(ident)))
+                conn.execute(update(t).where(t.c.patient_key == key).values(identifiers_json=dumps(ident)))
         return key
 
     def identifiers(self, patient_key: str) -> dict | None:
         """The identifiers stored (opt-in) for a patient, or None."""
         t = self.tables["patients"]
         with self.engine.connect() as conn:
-            return _loads(conn.execute(select(t.c.identifiers_json).where(t.c.patient_key == patient_key))
+            return loads(conn.execute(select(t.c.identifiers_json).where(t.c.patient_key == patient_key))
                           .scalar_one_or_none())
 
     # -- scans and assessments ----------------------------------------------------
@@ -327,7 +307,7 @@ class Store:
         kind = kind or getattr(image, "scan_type", None) or "unknown"
         side = side or getattr(image, "side", None)
         spacing = spacing_mm if spacing_mm is not None else getattr(image, "spacing_mm", None)
-        acq = _date(acquisition_date if acquisition_date is not None
+        acq = iso_date(acquisition_date if acquisition_date is not None
                     else details.get("acquisition_date") or details.get("study_date"), "acquisition_date")
         rel = self.relative_path(path, root)
         t = self.tables["scans"]
@@ -340,7 +320,7 @@ class Store:
                 patient_key=patient_key, image_sha256=sha, kind=kind, side=side,
                 spacing_mm=None if spacing is None else float(spacing), acquisition_date=acq,
                 relative_path=rel, created_utc=mg.utc_now()))
-            return _new_id(res)
+            return new_id(res)
 
     def find_scan(self, patient_key: str, image_sha256: str) -> int | None:
         """The id of a patient's scan with this image SHA-256, or None."""
@@ -392,24 +372,24 @@ class Store:
                 if isinstance(v, dict):
                     v.pop("path", None)
                     v.pop("identifiers", None)
-        rec = _without_dates(rec)  # the visit date lives in its column, never in the report (module doc)
+        rec = without_dates(rec)  # the visit date lives in its column, never in the report (module doc)
         chash = rec.get("case_hash")
         if not chash:
             raise InputError("the assessment has no case_hash; expected the output of hipfrac_core.assess")
         fe = rec.get("fe") or {}
         fri = {case: (v or {}).get("fri") for case, v in fe.items()}
-        loads = rec.get("loads") or {}
+        load_cases = rec.get("loads") or {}
         abmd = (rec.get("bmd") or {}).get("neck_abmd_g_cm2")
         soft = rec.get("software")
         soft = soft.get("hipfrac", __version__) if isinstance(soft, Mapping) else (soft or __version__)
         t = self.tables["assessments"]
         with self.engine.begin() as conn:
             res = conn.execute(insert(t).values(
-                patient_key=patient_key, scan_id=scan_id, case_hash=chash, report_json=_dumps(rec),
-                fri_json=_dumps(fri), loads_json=_dumps(loads),
+                patient_key=patient_key, scan_id=scan_id, case_hash=chash, report_json=dumps(rec),
+                fri_json=dumps(fri), loads_json=dumps(load_cases),
                 neck_abmd_g_cm2=None if abmd is None or not math.isfinite(abmd) else float(abmd),
-                software_version=str(soft), visit_date=_date(visit_date, "visit_date"), created_utc=mg.utc_now()))
-            return _new_id(res)
+                software_version=str(soft), visit_date=iso_date(visit_date, "visit_date"), created_utc=mg.utc_now()))
+            return new_id(res)
 
     def withdraw_assessment(self, assessment_id: int) -> None:
         """Remove an assessment whose report could not be published (a visit never stands without its report).
@@ -428,7 +408,7 @@ class Store:
             rows = conn.execute(select(t).where(t.c.patient_key == patient_key)
                                 .order_by(t.c.visit_date, t.c.id)).mappings().all()
         return [{"id": r["id"], "visit_date": r["visit_date"], "case_hash": r["case_hash"],
-                 "fri": _loads(r["fri_json"]), "loads": _loads(r["loads_json"]),
+                 "fri": loads(r["fri_json"]), "loads": loads(r["loads_json"]),
                  "neck_abmd_g_cm2": r["neck_abmd_g_cm2"], "software_version": r["software_version"]}
                 for r in rows]
 
@@ -450,10 +430,10 @@ class Store:
         priority = float(qd["priority"])
         seg, ri = self.tables["segmentations"], self.tables["review_items"]
         with self.engine.begin() as conn:
-            sid = _new_id(conn.execute(insert(seg).values(
-                scan_id=scan_id, case_hash=case_hash, geometry_json=_dumps(gd), qa_flags_json=_dumps(qd),
+            sid = new_id(conn.execute(insert(seg).values(
+                scan_id=scan_id, case_hash=case_hash, geometry_json=dumps(gd), qa_flags_json=dumps(qd),
                 priority=priority, software_version=__version__, created_utc=mg.utc_now())))
-            rid = _new_id(conn.execute(insert(ri).values(segmentation_id=sid, status="open", version=1)))
+            rid = new_id(conn.execute(insert(ri).values(segmentation_id=sid, status="open", version=1)))
         return self.open_review(rid)
 
     def _item_query(self):
@@ -465,8 +445,8 @@ class Store:
     def _item(r) -> ReviewItem:
         return ReviewItem(id=int(r["id"]), segmentation_id=int(r["segmentation_id"]), scan_id=int(r["scan_id"]),
                           status=r["status"], version=int(r["version"]), priority=float(r["priority"]),
-                          qa_flags=_loads(r["qa_flags_json"]), case_hash=r["case_hash"], reviewer=r["reviewer"],
-                          updated_utc=r["updated_utc"], value=_loads(r["value_json"]), comment=r["comment"],
+                          qa_flags=loads(r["qa_flags_json"]), case_hash=r["case_hash"], reviewer=r["reviewer"],
+                          updated_utc=r["updated_utc"], value=loads(r["value_json"]), comment=r["comment"],
                           patient_key=r["patient_key"])
 
     def open_review(self, item_id: int) -> ReviewItem:
@@ -493,8 +473,8 @@ class Store:
         """The automatic segmentation's reviewable quantities (what a correction replaces)."""
         seg = self.tables["segmentations"]
         with self.engine.connect() as conn:
-            g = _loads(conn.execute(select(seg.c.geometry_json).where(seg.c.id == segmentation_id)).scalar_one())
-        return _automatic(g)
+            g = loads(conn.execute(select(seg.c.geometry_json).where(seg.c.id == segmentation_id)).scalar_one())
+        return automatic_of(g)
 
     def save_review(self, item: ReviewItem, *, reviewer: str, status: str, value: Any = None,
                     comment: str | None = None, what: str = "review saved") -> ReviewItem:
@@ -515,7 +495,7 @@ class Store:
         with self.engine.begin() as conn:
             res = conn.execute(update(ri).where(ri.c.id == item.id, ri.c.version == item.version).values(
                 version=item.version + 1, status=status, reviewer=reviewer, updated_utc=now,
-                value_json=_dumps(value), comment=comment))
+                value_json=dumps(value), comment=comment))
             if res.rowcount != 1:
                 cur = conn.execute(select(ri.c.reviewer, ri.c.updated_utc, ri.c.version)
                                    .where(ri.c.id == item.id)).first()
@@ -526,10 +506,10 @@ class Store:
                     f"opened it (your version {item.version}, now {cur.version}); nothing was saved -- reopen "
                     "the item to see their changes", item_id=item.id, other_reviewer=cur.reviewer,
                     other_time_utc=cur.updated_utc, current_version=int(cur.version))
-            g = _loads(conn.execute(select(seg.c.geometry_json).where(seg.c.id == item.segmentation_id))
+            g = loads(conn.execute(select(seg.c.geometry_json).where(seg.c.id == item.segmentation_id))
                        .scalar_one())
             self._audit(conn, who=reviewer, what=f"{what}: {status}", review_item_id=item.id,
-                        automatic=_automatic(g), new=value, case_hash=item.case_hash, at=now)
+                        automatic=automatic_of(g), new=value, case_hash=item.case_hash, at=now)
         return self.open_review(item.id)
 
     def decisions(self, item_id: int) -> list[tuple[str, Any, str]]:
@@ -591,7 +571,7 @@ class Store:
                review_item_id: int | None = None, case_hash: str | None = None, at: str | None = None) -> None:
         conn.execute(insert(self.tables["audit_log"]).values(
             who=who, at_utc=at or mg.utc_now(), what=what, review_item_id=review_item_id,
-            automatic_value_json=_dumps(automatic), new_value_json=_dumps(new), software_version=__version__,
+            automatic_value_json=dumps(automatic), new_value_json=dumps(new), software_version=__version__,
             case_hash=case_hash))
 
     def record_audit(self, *, who: str, what: str, automatic: Any = None, new: Any = None,
@@ -608,29 +588,6 @@ class Store:
             q = q.where(t.c.review_item_id == review_item_id)
         with self.engine.connect() as conn:
             return [AuditEntry(id=int(r["id"]), who=r["who"], at_utc=r["at_utc"], what=r["what"],
-                               review_item_id=r["review_item_id"], automatic_value=_loads(r["automatic_value_json"]),
-                               new_value=_loads(r["new_value_json"]), software_version=r["software_version"],
+                               review_item_id=r["review_item_id"], automatic_value=loads(r["automatic_value_json"]),
+                               new_value=loads(r["new_value_json"]), software_version=r["software_version"],
                                case_hash=r["case_hash"]) for r in conn.execute(q).mappings()]
-
-
-#: Keys removed from a stored report wherever they occur (the visit date has its own column).
-_DATE_KEYS = ("acquisition_date", "study_date")
-
-
-def _without_dates(obj: Any) -> Any:
-    """``obj`` (plain JSON) without :data:`_DATE_KEYS` at any depth.
-
-    >>> _without_dates({"inputs": {"hip": {"details": {"acquisition_date": "2026-01-02", "modality": "OT"}}}})
-    {'inputs': {'hip': {'details': {'modality': 'OT'}}}}
-    """
-    if isinstance(obj, dict):
-        return {k: _without_dates(v) for k, v in obj.items() if k not in _DATE_KEYS}
-    if isinstance(obj, list):
-        return [_without_dates(v) for v in obj]
-    return obj
-
-
-def _automatic(g: Mapping[str, Any] | None) -> dict:
-    g = g or {}
-    return {k: g.get(k) for k in ("head_center_px", "head_radius_px", "neck_width_mm", "neck_shaft_angle_deg",
-                                  "sections_px")}

@@ -112,7 +112,7 @@ def test_v1_store_with_data_is_upgraded(db):
     with pytest.raises(StoreError, match="schema version 1"):
         Store(db, upgrade=False)
     with Store(db) as s:
-        assert s.schema_version == 2
+        assert s.schema_version == SCHEMA_VERSION
         item = s.queue()[0]
         assert (item.priority, item.version) == (0.7, 1)  # v1 data kept
         saved = s.save_review(item, reviewer="dr.a", status="accepted", comment="fine")  # v2 column
@@ -212,7 +212,7 @@ def test_a_failed_migration_leaves_the_store_as_it_was(db, monkeypatch):
         mg.create_schema(c, version=1)
     eng.dispose()
 
-    def half_done(conn):
+    def half_done(conn, keys):
         metadata_for(2).tables["measurements"].create(conn)
         raise RuntimeError("disk full half-way through the migration")
 
@@ -225,7 +225,7 @@ def test_a_failed_migration_leaves_the_store_as_it_was(db, monkeypatch):
     eng.dispose()
     monkeypatch.undo()
     with Store(db) as s:  # the real migration then applies cleanly
-        assert s.schema_version == 2
+        assert s.schema_version == SCHEMA_VERSION
 
 
 def test_scans_segmentations_and_quantities_are_found(db):
