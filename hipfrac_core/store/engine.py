@@ -5,7 +5,8 @@ so that readers never block the one writer); ``--db postgresql://...`` a
 PostgreSQL database (driven by psycopg 3).  On SQLite every transaction
 begins ``IMMEDIATE``: it takes the write lock up front, so two processes
 saving reviews queue behind each other (up to the busy timeout) instead of
-one failing with "database is locked" half-way through a read-then-write.
+one failing with "database is locked" half-way through a read-then-write,
+and ``secure_delete`` is on, so deleted rows leave no readable bytes behind.
 
 >>> str(database_url("hipfrac.sqlite").drivername)
 'sqlite'
@@ -150,6 +151,10 @@ def _sqlite_events(engine: Engine) -> None:
         cur.execute(f"PRAGMA busy_timeout = {int(BUSY_TIMEOUT_S * 1000)}")
         cur.execute("PRAGMA journal_mode = WAL")
         cur.execute("PRAGMA foreign_keys = ON")
+        # a deleted row is overwritten with zeros, not left in a free page of the file: the salt a migration
+        # moves out (schema 3) and a withdrawn report must not stay readable in the file's bytes (Debian's
+        # SQLite has this on by default, other builds -- e.g. some Python distributions' -- do not)
+        cur.execute("PRAGMA secure_delete = ON")
         cur.close()
 
     @event.listens_for(engine, "begin")

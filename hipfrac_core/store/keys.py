@@ -61,7 +61,10 @@ def key_folder(env: Mapping[str, str] | None = None) -> Path:
     env = os.environ if env is None else env
     if env.get(KEY_DIR_ENV):
         return Path(env[KEY_DIR_ENV]).expanduser()
-    base = Path(env["XDG_CONFIG_HOME"]).expanduser() if env.get("XDG_CONFIG_HOME") else Path.home() / ".config"
+    if env.get("XDG_CONFIG_HOME"):
+        base = Path(env["XDG_CONFIG_HOME"]).expanduser()
+    else:
+        base = (Path(env["HOME"]) if env.get("HOME") else Path.home()) / ".config"
     return base / "hipfrac" / "keys"
 
 
@@ -123,7 +126,7 @@ def read_key(path: Path) -> bytes | None:
     expected = f"expected a regular file of mode 0600 holding the key as {2 * KEY_BYTES}+ hexadecimal characters"
     try:
         st = os.lstat(path)
-    except FileNotFoundError:
+    except (FileNotFoundError, NotADirectoryError):  # no such file (its folder may not exist either)
         return None
     except OSError as e:
         raise StoreError(f"cannot read the key file {str(path)!r}: {e.strerror}; {expected}") from None

@@ -27,10 +27,12 @@ from __future__ import annotations
 
 import datetime as _dt
 import secrets
+import warnings
 from typing import Callable
 
-from sqlalchemy import DDL, Connection, delete, insert, inspect, select
+from sqlalchemy import DDL, Connection, Engine, delete, insert, inspect, select
 from sqlalchemy import func as sa_func
+from sqlalchemy.exc import DBAPIError
 
 from hipfrac_core._version import __version__
 from hipfrac_core.errors import StoreError
@@ -38,7 +40,7 @@ from hipfrac_core.store import keys as kf
 from hipfrac_core.store.schema import SCHEMA_VERSION, metadata_for
 
 __all__ = ["MIGRATIONS", "SALT_KEY", "STORE_ID_KEY", "KEY_CHECK_KEY", "create_schema", "current_version",
-           "upgrade", "utc_now", "read_settings"]
+           "upgrade", "utc_now", "read_settings", "scrub_moved_salt"]
 
 #: settings key of the patient-key HMAC salt in stores of schema 1 and 2 (version 3 moved it out).
 SALT_KEY = "patient_key_salt"
@@ -111,6 +113,35 @@ def _v2_to_v3(conn: Connection, keys: kf.KeySource) -> None:
     conn.execute(delete(t).where(t.c.key == SALT_KEY))
     conn.execute(insert(t), [{"key": STORE_ID_KEY, "value": store_id},
                              {"key": KEY_CHECK_KEY, "value": kf.key_check(key, store_id)}])
+
+
+def scrub_moved_salt(engine: Engine) -> None:
+    """After the 2 -> 3 migration committed: leave no copy of the deleted salt in the database's files.
+
+    SQLite deletes with ``secure_delete`` (:mod:`.engine`), and a checkpoint
+    here writes the zeroed page into the file (not only into its WAL).  On
+    PostgreSQL the deleted row stays in the table's file until a vacuum:
+    ``VACUUM FULL settings`` rewrites the table; if the role may not, a
+    warning says to have the table's owner run it.  Copies made before the
+    migration (backups, a server's WAL archive) still hold the salt: README.
+    """
+    if engine.dialect.name == "sqlite":
+        raw = engine.raw_connection()  # the driver's own connection: a checkpoint cannot run in a transaction
+        try:
+            cur = raw.cursor()
+            cur.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+            cur.close()
+        finally:
+            raw.close()
+        return
+    if engine.dialect.name == "postgresql":
+        try:
+            with engine.connect().execution_options(isolation_level="AUTOCOMMIT") as conn:
+                conn.exec_driver_sql("VACUUM FULL settings")
+        except DBAPIError as e:  # the migration itself is done: the open goes on, and says what is left to do
+            reason = (str(getattr(e, "orig", e)).strip().splitlines() or [type(e).__name__])[0]
+            warnings.warn(f"the store's old patient-key salt was deleted but may stay in the table's file until "
+                          f"'VACUUM FULL settings' is run by the table's owner ({reason})", stacklevel=3)
 
 
 #: target version -> the function that brings a store of the version before to it (with the store's key source).

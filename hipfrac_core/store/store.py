@@ -174,6 +174,8 @@ class Store:
         except BaseException:
             keys.undo()  # a new store's key file goes with the store that was not created
             raise
+        if have is not None and have < 3:  # the salt left the table: nor may it stay in the files' bytes
+            mg.scrub_moved_salt(self.engine)
         store_id, check = settings.get(mg.STORE_ID_KEY), settings.get(mg.KEY_CHECK_KEY)
         if not store_id or not check:
             raise StoreError("the store's settings table has no store id or key check value; expected a hipfrac "
