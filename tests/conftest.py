@@ -79,6 +79,8 @@ SLOW_NODE_IDS: dict[str, str] = {
     "tests/hipapp/test_history.py::test_a_scan_without_a_patient_id_has_no_history": "slow",
     "tests/hipapp/test_hipapp_app.py::test_report_written_into_the_chosen_folder_only": "slow",  # 10.0 s
     "tests/store/test_assess_history.py::test_two_visits_make_a_history_under_a_keyed_hash": "slow",  # 7.3 s
+    # one assessment and one qa add, filed under a --key-file (9.0 s)
+    "tests/store/test_store_keys_cli.py::test_assess_history_and_qa_use_the_key_file_they_are_given": "slow",
     # Sobol sensitivity ensembles: through the CLI (16.8 s), and with the case's FE options (6.4 s)
     "tests/test_ensemble_cli.py::test_sensitivity_gives_sobol_indices_and_measurement_uncertainty": "slow",
     "tests/ensemble/test_normal_ensemble.py::test_variants_and_sobol_run_with_the_case_fe_options": "slow",
