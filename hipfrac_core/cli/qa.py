@@ -30,7 +30,8 @@ key, needed only where a patient key is derived from a Patient ID -- and
     folder); when it is not, the decision is still saved and one line on
     stderr says why the measurements were skipped;
 ``status``
-    counts by review status and by raised QA flag, schema version, audit rows;
+    counts by review status and by raised QA flag, schema version, audit
+    rows, the store id and where its key file is (found or not; never the key);
 ``export --out DIR``
     ``DIR/decisions.csv`` (one row per review item) and ``DIR/audit_log.csv``,
     published together (a folder holding anything else is refused); the
@@ -286,14 +287,16 @@ def run_status(args: argparse.Namespace) -> int:
         out = {"ok": True, "schema_version": store.schema_version, "review_items": dict(counts),
                "by_status": dict(counts), "by_flag": dict(sorted(by_flag.items())),
                "by_flag_status": {k: dict(v) for k, v in sorted(by_flag_status.items())},
-               "unflagged": sum(1 for i in items if not _raised(i)), "audit_rows": len(store.audit_log())}
+               "unflagged": sum(1 for i in items if not _raised(i)), "audit_rows": len(store.audit_log()),
+               "store_id": store.store_id, "key_file": str(store.key_path), "key_found": store.has_key}
     if args.json:
         emit_json(out)
     else:
         print(f"schema version {out['schema_version']}; review items: "
               + (", ".join(f"{k} {v}" for k, v in sorted(counts.items())) or "none")
               + "; flags: " + (", ".join(f"{k} {v}" for k, v in out["by_flag"].items()) or "none")
-              + f" ({out['unflagged']} unflagged); audit rows {out['audit_rows']}")
+              + f" ({out['unflagged']} unflagged); audit rows {out['audit_rows']}; store id {out['store_id']}, key "
+              + ("in " if out["key_found"] else "missing, expected in ") + out["key_file"])
     return 0
 
 

@@ -39,7 +39,10 @@ def test_assess_history_and_qa_use_the_key_file_they_are_given(tmp_path, capsys)
     assert hipfrac(["qa", "queue", "--db", str(db), "--json"]) == 0
     assert [i["patient"] for i in json.loads(capsys.readouterr().out)["items"]] == [filed["patient_key"]]
     assert hipfrac(["qa", "status", "--db", str(db), "--json"]) == 0
-    assert json.loads(capsys.readouterr().out)["schema_version"] == 3
+    status = json.loads(capsys.readouterr().out)
+    assert (status["schema_version"], status["key_found"]) == (3, False)  # the key is in --key-file, not the folder
+    assert status["key_file"] == str(kf.key_folder() / f"{status['store_id']}.key")
+    assert key.read_text().strip() not in json.dumps(status)
     assert hipfrac(["history", filed["patient_key"], "--db", str(db), "--json"]) == 0
     assert len(json.loads(capsys.readouterr().out)["assessments"]) == 1
 
