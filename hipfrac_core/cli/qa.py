@@ -1,7 +1,9 @@
 """``hipfrac qa ...``: the segmentation QA workstation on the case store (issue 14).
 
 Subcommands (every one takes ``--db PATH|postgresql://...``, default
-``./hipfrac.sqlite``, and ``--json``):
+``./hipfrac.sqlite``, ``--key-file FILE`` -- the store's pseudonymisation
+key, needed only where a patient key is derived from a Patient ID -- and
+``--json``):
 
 ``add HIP_IMAGE``
     segment automatically, flag (:mod:`hipfrac_core.qa.flags`), store the
@@ -31,7 +33,8 @@ Subcommands (every one takes ``--db PATH|postgresql://...``, default
     folder); when it is not, the decision is still saved and one line on
     stderr says why the measurements were skipped;
 ``status``
-    counts by review status and by raised QA flag, schema version, audit rows;
+    counts by review status and by raised QA flag, schema version, audit
+    rows, the store id and where its key file is (found or not; never the key);
 ``export --out DIR``
     ``DIR/decisions.csv`` (one row per review item) and ``DIR/audit_log.csv``,
     published together (a folder holding anything else is refused); the
@@ -52,7 +55,7 @@ from __future__ import annotations
 
 import argparse
 
-from hipfrac_core.cli.common import emit_json, parse_head_circle, positive_number
+from hipfrac_core.cli.common import add_key_file_option, emit_json, parse_head_circle, positive_number
 
 __all__ = ["register", "run_add", "run_queue", "run_review", "run_status", "run_export", "run_measure",
            "run_agreement"]
@@ -61,6 +64,7 @@ __all__ = ["register", "run_add", "run_queue", "run_review", "run_status", "run_
 def _db_option(p) -> None:
     p.add_argument("--db", default="./hipfrac.sqlite", metavar="PATH|URL",
                    help="case store: a SQLite file (default ./hipfrac.sqlite) or a postgresql:// URL")
+    add_key_file_option(p)
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
 
 
@@ -149,7 +153,7 @@ def register(sub) -> None:
 def _store(args, **kw):
     from hipfrac_core.store import Store
 
-    return Store(args.db, **kw)
+    return Store(args.db, key_file=args.key_file, **kw)
 
 
 def run_add(args: argparse.Namespace) -> int:
@@ -295,14 +299,16 @@ def run_status(args: argparse.Namespace) -> int:
         out = {"ok": True, "schema_version": store.schema_version, "review_items": dict(counts),
                "by_status": dict(counts), "by_flag": dict(sorted(by_flag.items())),
                "by_flag_status": {k: dict(v) for k, v in sorted(by_flag_status.items())},
-               "unflagged": sum(1 for i in items if not _raised(i)), "audit_rows": len(store.audit_log())}
+               "unflagged": sum(1 for i in items if not _raised(i)), "audit_rows": len(store.audit_log()),
+               "store_id": store.store_id, "key_file": str(store.key_path), "key_found": store.has_key}
     if args.json:
         emit_json(out)
     else:
         print(f"schema version {out['schema_version']}; review items: "
               + (", ".join(f"{k} {v}" for k, v in sorted(counts.items())) or "none")
               + "; flags: " + (", ".join(f"{k} {v}" for k, v in out["by_flag"].items()) or "none")
-              + f" ({out['unflagged']} unflagged); audit rows {out['audit_rows']}")
+              + f" ({out['unflagged']} unflagged); audit rows {out['audit_rows']}; store id {out['store_id']}, key "
+              + ("in " if out["key_found"] else "missing, expected in ") + out["key_file"])
     return 0
 
 
