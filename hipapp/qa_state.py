@@ -34,7 +34,7 @@ from typing import Any
 import cv2
 import param
 
-from hipfrac_core.errors import ConflictError, HipfracError, InputError
+from hipfrac_core.errors import ConflictError, CorrectionRefused, HipfracError, InputError
 from hipfrac_core.femur.overlay import render_overlay
 from hipfrac_core.imaging.loader import load_image
 from hipfrac_core.pipeline import segment_stage
@@ -245,6 +245,14 @@ class ReviewSession(param.Parameterized):
     def accept(self) -> bool:
         """Save the current item as accepted, or as corrected with the corrections made on it."""
         value = self.corrections_value()
+        g = self.state.geometry
+        if value and g is not None and not g:
+            # the segmentation cannot run with these corrections: saving them would fail the cohort later
+            refused = CorrectionRefused.from_geometry(g)
+            why = refusal_text(refused) if refused is not None else (
+                f"the segmentation fails at {g.failed_step} with these corrections: {g.reason}")
+            self._say(f"{why}; nothing was saved", "danger")
+            return False
         return self._save("corrected" if value else "accepted", value=value)
 
     def reject(self, reason: str = DEFAULT_REASON) -> bool:

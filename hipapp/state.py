@@ -61,7 +61,7 @@ import param
 
 from hipfrac_core.assessment import assess
 from hipfrac_core.case import CaseInputs
-from hipfrac_core.errors import HipfracError, InputError
+from hipfrac_core.errors import CorrectionRefused, HipfracError, InputError
 from hipfrac_core.options import AssessOptions, FEOptions
 from hipfrac_core.pipeline import load_cases
 from hipfrac_core.stages import StageGraph
@@ -265,7 +265,15 @@ class AppState(PatientInputs, CorrectionInputs, FallInputs, ReportInputs):
         if step not in self.outcomes:
             return None
         o = self.outcome(step)
-        return COMPUTING if o is None else o.message
+        if o is None:
+            return COMPUTING
+        if step == "contour" and o.message is None:
+            # a segmentation stopped by the user's own correction: say so (the circle stays to be dragged),
+            # not that the automatic segmentation failed
+            refused = CorrectionRefused.from_geometry(o.value)
+            if refused is not None:
+                return refusal_text(refused)
+        return o.message
 
     @property
     def geometry(self):

@@ -31,6 +31,7 @@ __all__ = [
     "UnsafePathError",
     "OutputError",
     "AssessmentFailed",
+    "CorrectionRefused",
     "StoreError",
     "ConflictError",
 ]
@@ -78,6 +79,29 @@ class OutputError(HipfracError):
 
 class AssessmentFailed(HipfracError):
     """A patient whose assessment stopped at a step (the message names the step and why)."""
+
+
+class CorrectionRefused(AssessmentFailed):
+    """A manual correction that makes a later segmentation step impossible.
+
+    The correction, not the image, is the cause: the message names it
+    (kind and value) and says what to change.  ``kind`` is the correction
+    kind (``"head_circle"``), ``step`` the segmentation step it stopped.
+    Nothing made with it is saved.
+    """
+
+    def __init__(self, message: str, *, kind: str, step: str | None = None):
+        super().__init__(message)
+        self.kind, self.step = kind, step
+
+    @classmethod
+    def from_geometry(cls, geometry) -> "CorrectionRefused | None":
+        """The refusal a failed :class:`~hipfrac_core.femur.geometry.FemurGeometry` blames on a correction, or None."""
+        kind = getattr(geometry, "refused_correction", None)
+        if geometry is None or bool(geometry) or kind is None:
+            return None
+        words = kind.replace("_", "-")
+        return cls(f"{words} correction refused: {geometry.reason}", kind=kind, step=geometry.failed_step)
 
 
 class StoreError(HipfracError):

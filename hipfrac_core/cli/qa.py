@@ -19,14 +19,18 @@ Subcommands (every one takes ``--db PATH|postgresql://...``, default
     record a decision: exactly one of ``--accept``, ``--reject REASON`` or a
     correction (``--head-circle X,Y,R`` and/or ``--neck-region
     X0,Y0,X1,Y1``, pixels; status "corrected", value ``{"head_circle": [x,
-    y, r], "neck_region": [[x0, y0], [x1, y1]]}``), by ``--reviewer NAME``;
+    y, r], "neck_region": [[x0, y0], [x1, y1]]}``), by ``--reviewer NAME``.
+    A correction is first segmented on the scan's image (found under
+    ``--image-root``): one the segmentation cannot run with -- e.g. a head
+    circle off the head -- is refused with one line (exit 2) and nothing is
+    saved, as is a correction whose image is not found (it cannot be checked);
     ``--version V`` is the version the reviewer opened (default: the
     item's version now) -- a version another reviewer saved since is
     refused with who and when (exit 2).  An accept or a correction also
     records what it measures (:mod:`hipfrac_core.qa.measure`) when the
     scan's image is found under ``--image-root DIR`` (default: the current
-    folder); when it is not, the decision is still saved and one line on
-    stderr says why the measurements were skipped;
+    folder); when an accept's is not, the accept is still saved and one
+    line on stderr says why the measurements were skipped;
 ``status``
     counts by review status and by raised QA flag, schema version, audit rows;
 ``export --out DIR``
@@ -248,7 +252,7 @@ def run_review(args: argparse.Namespace) -> int:
     import sys
 
     from hipfrac_core.qa.agreement import MEASURED_STATUSES
-    from hipfrac_core.qa.measure import record_review_measurements
+    from hipfrac_core.qa.measure import check_correction, record_review_measurements
     from hipfrac_core.store import ReviewItem
 
     status, value, comment = _decision(args)
@@ -256,9 +260,14 @@ def run_review(args: argparse.Namespace) -> int:
         now = store.open_review(args.item)
         version = now.version if args.version is None else args.version
         opened = ReviewItem(**{**now.to_dict(), "version": version})  # as the reviewer opened it
+        # a correction is segmented first: one the segmentation cannot run with is refused (exit 2) and
+        # nothing is saved, so every correction in the store is one `hipfrac cohort --db` can use
+        checked = (check_correction(store, now, value, image_root=args.image_root, neck_abmd_g_cm2=args.neck_abmd)
+                   if status in MEASURED_STATUSES else None)
         saved = store.save_review(opened, reviewer=args.reviewer, status=status, value=value, comment=comment)
         got, why = record_review_measurements(store, saved, reviewer=args.reviewer, status=status, value=value,
-                                              image_root=args.image_root, neck_abmd_g_cm2=args.neck_abmd)
+                                              image_root=args.image_root, neck_abmd_g_cm2=args.neck_abmd,
+                                              measured=checked)
     if why is not None and status in MEASURED_STATUSES:
         print(f"hipfrac qa review: measurements skipped: {why}", file=sys.stderr)
     if args.json:

@@ -57,7 +57,8 @@ def angle_deg(u, v) -> float:
     return float(np.degrees(np.arccos(np.clip(np.dot(_unit(u), _unit(v)), -1.0, 1.0))))
 
 
-def narrowest_section(contour, head_center, p_start, p_end, *, step_px: float, iterations: int = 5):
+def narrowest_section(contour, head_center, p_start, p_end, *, step_px: float, iterations: int = 5,
+                      head_radius: float | None = None):
     """Narrowest neck section: the shortest chord perpendicular to the neck axis.
 
     The neck axis passes through the head centre and is orthogonal to the
@@ -68,6 +69,15 @@ def narrowest_section(contour, head_center, p_start, p_end, *, step_px: float, i
     centre through that chord's midpoint.  (A free search over chord tilts is
     ill-conditioned: a tilted chord is only W / cos(tilt) long, so noise would
     pick the tilt.)
+
+    With ``head_radius`` (px), a chord with an end on or inside the head
+    circle (within ``head_radius + 0.5`` px of the centre) is no neck
+    section: the neck is the bone between the head and the trochanters
+    (thesis Section 5.1), so the narrowest neck's ends lie on the neck's
+    outline, outside the head.  Without this, a head circle smaller or off
+    centre (a manual correction) puts chords inside the head whose end on
+    the circle makes them shorter than the neck (a chord at distance t from
+    the centre ends within sqrt(r^2 - t^2) of the axis).
 
     Returns ``(chord (2, 2), width_px)`` or ``(None, None)``.
     """
@@ -86,6 +96,9 @@ def narrowest_section(contour, head_center, p_start, p_end, *, step_px: float, i
         pts = c + t[:, None] * d
         ends = chord_through(pts, np.broadcast_to(n, pts.shape), contour)
         w = np.hypot(*(ends[:, 1] - ends[:, 0]).T)
+        if head_radius is not None:
+            inner = np.min(np.hypot(*(ends - c).transpose(2, 0, 1)), axis=1)  # (K,) nearer end's distance
+            w = np.where(inner > head_radius + 0.5, w, np.nan)
         w = np.where(np.isfinite(w), w, np.inf)
         k = int(np.argmin(w))
         if not np.isfinite(w[k]):

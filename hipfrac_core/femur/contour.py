@@ -27,6 +27,8 @@ __all__ = [
     "bone_threshold",
     "femur_component",
     "femur_mask_with_head",
+    "separate_femur",
+    "CUT_GROWTH",
     "extract_contour",
     "clip_polygon_halfplane",
     "signed_area",
@@ -72,30 +74,38 @@ def femur_component(bone: np.ndarray, min_border_px: int):
     return lab == k, np.flatnonzero(bottom == k)
 
 
-def femur_mask_with_head(bone: np.ndarray, femur0: np.ndarray, center, radius: float,
-                         margin_px: float) -> np.ndarray:
-    """Femur pixels: the bone connected to the shaft outside the head, plus the head disc.
+#: Widenings of the pelvis cut beyond the head circle (fractions of its radius), tried in turn until the
+#: pelvis comes off: a manual circle 10 % too small or 8 px off centre (about 0.2 radii) leaves a strip
+#: of the imaged head, overlapped by the acetabulum, outside a cut of the circle's own size.
+CUT_GROWTH = (0.0, 0.05, 0.10, 0.15, 0.20, 0.25, 0.30)
+#: The pelvis "as seen from far off": bone of the shaft's component (``femur0``) beyond this many head
+#: radii of the centre that is not connected to the shaft there.  It must lie beyond the widest cut.
+FAR_PELVIS_RADII = 1.6
 
-    The pelvis touches the femur across the femoral head only; removing a
-    disc slightly larger than the head separates them, the shaft's component
-    is kept, and the head disc and the ring pixels next to the femur are
-    added back.
-    """
-    rows, cols = bone.shape
-    yy, xx = np.ogrid[0:rows, 0:cols]
-    r2 = (xx - center[0]) ** 2 + (yy - center[1]) ** 2
-    disc = r2 <= radius**2
-    big = r2 <= (radius + margin_px) ** 2
-    outside = femur0 & ~big
+
+def _shaft_outside(femur0: np.ndarray, r2: np.ndarray, cut_px: float) -> tuple[np.ndarray, np.ndarray]:
+    """(bone outside the cut disc, its component with the longest contact with the bottom border)."""
+    outside = femur0 & (r2 > cut_px**2)
     lab, n = ndimage.label(outside)
     if n == 0:
-        return disc
+        return outside, np.zeros_like(outside)
     bottom = lab[-1]
     counts = np.bincount(bottom[bottom > 0], minlength=n + 1)
     k = int(np.argmax(counts))
-    shaft = lab == k if counts[k] > 0 else np.zeros_like(outside)
+    return outside, (lab == k if counts[k] > 0 else np.zeros_like(outside))
+
+
+def _assemble(bone, shaft, outside, r2, radius, cut_px, margin_px, nearest_side: bool) -> np.ndarray:
+    """Shaft + head disc + the bone between disc and cut that belongs to the femur."""
+    disc = r2 <= radius**2
+    big = r2 <= cut_px**2
+    d_shaft = ndimage.distance_transform_edt(~shaft)
     # Euclidean (not city-block) neighbourhood, or the head-neck corners get notched
-    near = ndimage.distance_transform_edt(~shaft) <= margin_px + 1.5
+    near = d_shaft <= (cut_px - radius) + 1.5
+    other = outside & ~shaft
+    if nearest_side and other.any():
+        # a cut wider than the margin: its ring holds pelvis too; each ring pixel goes with the nearer side
+        near &= d_shaft <= ndimage.distance_transform_edt(~other)
     f = shaft | disc | (bone & big & ~disc & near)
     f = ndimage.binary_fill_holes(f)
     lab, n = ndimage.label(f)
@@ -104,6 +114,69 @@ def femur_mask_with_head(bone: np.ndarray, femur0: np.ndarray, center, radius: f
         sizes[0] = 0
         f = lab == int(np.argmax(sizes))
     return f
+
+
+def femur_mask_with_head(bone: np.ndarray, femur0: np.ndarray, center, radius: float,
+                         margin_px: float) -> np.ndarray:
+    """Femur pixels: the bone connected to the shaft outside the head, plus the head disc.
+
+    The pelvis touches the femur across the femoral head only (thesis
+    Section 5.1, Figure 5.1); removing a disc slightly larger than the head
+    separates them, the shaft's component is kept, and the head disc and
+    the ring pixels next to the femur are added back.  (No check that the
+    pelvis came off: :func:`separate_femur` makes it.)
+    """
+    rows, cols = bone.shape
+    yy, xx = np.ogrid[0:rows, 0:cols]
+    r2 = (xx - center[0]) ** 2 + (yy - center[1]) ** 2
+    outside, shaft = _shaft_outside(femur0, r2, radius + margin_px)
+    if not outside.any():
+        return r2 <= radius**2
+    return _assemble(bone, shaft, outside, r2, radius, radius + margin_px, margin_px, nearest_side=False)
+
+
+def separate_femur(bone: np.ndarray, femur0: np.ndarray, center, radius: float,
+                   margin_px: float) -> tuple[np.ndarray | None, float | None]:
+    """Femur pixels cut from the pelvis with the head circle, the cut widened until the pelvis comes off.
+
+    As :func:`femur_mask_with_head`, but the cut (a disc of ``radius *
+    (1 + g) + margin_px`` round ``center``, g in :data:`CUT_GROWTH`) is
+    widened while the shaft's component still holds pelvis -- bone that,
+    beyond :data:`FAR_PELVIS_RADII` radii, is not connected to the shaft.
+    An automatic circle fitted to the head separates at g = 0 (the result
+    is then :func:`femur_mask_with_head`'s); a manual circle a little too
+    small or off centre needs a wider cut, whose ring pixels go with the
+    nearer side (femur or pelvis).  The head disc itself is always the
+    given circle's.
+
+    Parameters
+    ----------
+    bone, femur0 : (rows, cols) bool ndarray
+        Thresholded bone; its component leaving the image at the bottom.
+    center : (x_px, y_px); radius : float (px)
+        The head circle.
+    margin_px : float
+        Gap between the head circle and the (unwidened) cut, px.
+
+    Returns
+    -------
+    (mask (rows, cols) bool, cut radius px), or (None, None) when no cut up
+    to ``(1 + max(CUT_GROWTH)) * radius + margin_px`` separates the pelvis.
+    """
+    rows, cols = bone.shape
+    yy, xx = np.ogrid[0:rows, 0:cols]
+    r2 = (xx - center[0]) ** 2 + (yy - center[1]) ** 2
+    far = max(FAR_PELVIS_RADII * radius, (1.0 + max(CUT_GROWTH)) * radius + margin_px + 2.0)
+    far_outside, far_shaft = _shaft_outside(femur0, r2, far)
+    pelvis = far_outside & ~far_shaft
+    for g in CUT_GROWTH:
+        cut_px = radius * (1.0 + g) + margin_px
+        outside, shaft = _shaft_outside(femur0, r2, cut_px)
+        if not outside.any():
+            return r2 <= radius**2, cut_px
+        if not (shaft & pelvis).any():
+            return _assemble(bone, shaft, outside, r2, radius, cut_px, margin_px, nearest_side=g > 0), cut_px
+    return None, None
 
 
 def extract_contour(phi_intensity, femur: np.ndarray, bone: np.ndarray, head, cut) -> np.ndarray | None:

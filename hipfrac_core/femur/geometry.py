@@ -182,6 +182,11 @@ class FemurGeometry:
         The head step's evidence: method, edge residual and support, the
         corner/apex and edge-fit circles (None for a failure before the
         contour step, or a geometry built elsewhere).
+    refused_correction : str or None
+        On a failure: the kind of the manual correction that caused it
+        (``"head_circle"``), whose value the user must change -- ``reason``
+        then names it and says what to change; None when the image is the
+        cause (or on success).
     corrections : tuple of Correction
     warnings : tuple of str
     """
@@ -210,6 +215,7 @@ class FemurGeometry:
     neck_abmd_g_cm2: float | None = None
     shaft_sections_used: int | None = None
     head_evidence: HeadEvidence | None = None
+    refused_correction: str | None = None
     corrections: tuple[Correction, ...] = field(default_factory=tuple)
     warnings: tuple[str, ...] = field(default_factory=tuple)
 
@@ -256,6 +262,7 @@ class FemurGeometry:
             "ok": bool(self.ok),
             "failed_step": self.failed_step,
             "reason": self.reason,
+            "refused_correction": self.refused_correction,
             "side": self.side,
             "pixel_spacing_mm": self.spacing_mm,
             "head_center_px": None if self.head_center_px is None else [float(v) for v in self.head_center_px],

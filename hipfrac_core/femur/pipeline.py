@@ -22,11 +22,19 @@ __all__ = ["Failure", "neck_direction", "default_neck_region", "downstream", "ch
 
 
 class Failure(Exception):
-    """A step that cannot go on: its name and a plain-words reason."""
+    """A step that cannot go on: its name and a plain-words reason.
 
-    def __init__(self, step: str, reason: str):
+    ``if_manual`` is what to say instead when the head circle is a manual
+    correction (the words complete "with the head circle ... "): the check
+    failed because of the circle, and the user can change it.
+    ``correction`` names the correction kind a failure is blamed on
+    (:func:`~hipfrac_core.femur.segmentation.segment_femur` sets it).
+    """
+
+    def __init__(self, step: str, reason: str, *, if_manual: str | None = None, correction: str | None = None):
         super().__init__(f"{step}: {reason}")
         self.step, self.reason = step, reason
+        self.if_manual, self.correction = if_manual, correction
 
 
 def check_overlay(overlay, region, step: str, what: str, found: str) -> None:
@@ -56,7 +64,9 @@ def neck_direction(femur, head, h):
     rho = np.hypot(dx, dy)
     sel = (rho > 1.05 * r) & (rho < 1.6 * r)
     if sel.sum() < 5:
-        raise Failure("neck", "no bone leaves the femoral head; expected the femoral neck next to it")
+        raise Failure("neck", "no bone leaves the femoral head; expected the femoral neck next to it",
+                      if_manual="the neck cannot be found: the circle no longer meets the neck (no femur within "
+                                "1.05-1.6 radii of its centre); make it larger or move it onto the head")
     v = np.array([dx[sel].mean(), dy[sel].mean()])
     return v / np.linalg.norm(v)
 
@@ -81,7 +91,14 @@ def downstream(px, sm, T, bone, femur0, head, cut, s0, lateral, h, opt, geo, *, 
         c = ct.clip_polygon_halfplane(np.asarray(user_contour, float), cut[0], cut[1])
         femur = rs.polygon_pixels(px.shape, c)
     else:
-        femur = ct.femur_mask_with_head(bone, femur0, head[:2], head[2], 1.0 / h + 2.0)
+        femur, _cut = ct.separate_femur(bone, femur0, head[:2], head[2], 1.0 / h + 2.0)
+        if femur is None:
+            grow = 1.0 + max(ct.CUT_GROWTH)
+            raise Failure("contour", f"the pelvis cannot be separated from the femur: no cut up to {grow:.1f} head "
+                                     "radii round the head circle parts them; expected the pelvis to meet the femur "
+                                     "across the femoral head only",
+                          if_manual="the pelvis stays joined to the femur: the circle does not cover the femoral "
+                                    "head where the acetabulum overlaps it; make it larger or move it onto the head")
         gy, gx = np.gradient(sm)
         edge = femur ^ np.pad(femur[1:-1, 1:-1], 1)  # rough boundary pixels
         gscale = float(np.median(np.hypot(gx, gy)[edge])) if edge.any() else 1.0
@@ -89,10 +106,11 @@ def downstream(px, sm, T, bone, femur0, head, cut, s0, lateral, h, opt, geo, *, 
         c = ct.extract_contour(phi, femur, bone, head, cut)
         if c is None:
             raise Failure("contour", "no closed femur outline found")
-    # the femur may touch only the bottom border
-    touch = {"top": femur[0].any(), "left": femur[: int(0.8 * rows), 0].any(),
-             "right": femur[: int(0.8 * rows), -1].any()}
-    cut_by = [k for k, v in touch.items() if v]
+    # the femur may touch only the bottom border (the pelvis is cut off above, so what touches is femur)
+    contacts = _border_contacts(femur)
+    cut_by = list(contacts)
+    # contact within the head disc only: it is the head circle itself that reaches the border
+    by_head = all(np.all(np.hypot(*(xy - np.asarray(head[:2])).T) <= head[2] + 1.5) for xy in contacts.values())
     c = ct.resample_closed(c, opt.contour_step_mm / h)
     dcut = (c - cut[0]) @ cut[1]
     near = np.abs(dcut) < 0.6
@@ -103,7 +121,11 @@ def downstream(px, sm, T, bone, femur0, head, cut, s0, lateral, h, opt, geo, *, 
     geo["mask"] = rs.polygon_pixels(px.shape, c)
     if cut_by:
         raise Failure("contour", f"the femur is cut off by the image's {', '.join(cut_by)} border; "
-                                 "expected the whole proximal femur inside the image")
+                                 "expected the whole proximal femur inside the image",
+                      if_manual=(f"the femur would reach the image's {', '.join(cut_by)} border inside the "
+                                 "circle; make it smaller or move it onto the head") if by_head else
+                      ("the pelvis stays joined to the femur: the circle does not cover the femoral head where "
+                       "the acetabulum overlaps it; make it larger or move it onto the head"))
     geo["_step"] = "shaft"
     cut_chord = ax.section_chord(c, cut[0] - 0.01 * cut[1], _perp(cut[1]))
     if cut_chord is None:
@@ -131,9 +153,12 @@ def downstream(px, sm, T, bone, femur0, head, cut, s0, lateral, h, opt, geo, *, 
         region = (nr[0], nr[1])
     else:
         region = auto_region
-    sec, w = ax.narrowest_section(c, head[:2], region[0], region[1], step_px=0.25 / h)
+    sec, w = ax.narrowest_section(c, head[:2], region[0], region[1], step_px=0.25 / h, head_radius=head[2])
     if sec is None:
-        raise Failure("neck", "no chord crosses the femoral neck in the neck region")
+        raise Failure("neck", "no chord crosses the femoral neck in the neck region",
+                      if_manual=None if neck_region is not None else
+                      "the neck cannot be found: no chord crosses the neck 0.5-1.7 radii from the circle's centre; "
+                      "move the circle onto the head")
     if not (10.0 <= w * h <= 60.0):
         raise Failure("neck", f"narrowest neck is {w * h:.1f} mm wide; expected 10-60 mm")
     geo["neck_section_px"] = _chord(sec)
@@ -185,6 +210,19 @@ def downstream(px, sm, T, bone, femur0, head, cut, s0, lateral, h, opt, geo, *, 
     geo["lateral_direction"] = (float(lat[0]), float(lat[1]))
     geo["_step"] = "rois"
     _rois(px, c, head, (mid, sec), (P, bis), (Q, s, lat), w, cut, h, opt, geo, it_sec=it)
+
+
+def _border_contacts(femur: np.ndarray) -> dict[str, np.ndarray]:
+    """Femur pixels (x, y) on the top border and on the side borders' upper 80 % (where no shaft may be)."""
+    rows, cols = femur.shape
+    side = int(0.8 * rows)
+    out = {}
+    for name, xy in (("top", [(x, 0) for x in np.flatnonzero(femur[0])]),
+                     ("left", [(0, y) for y in np.flatnonzero(femur[:side, 0])]),
+                     ("right", [(cols - 1, y) for y in np.flatnonzero(femur[:side, -1])])):
+        if xy:
+            out[name] = np.asarray(xy, float)
+    return out
 
 
 def _chord(c):
@@ -250,7 +288,10 @@ def _rois(px, c, head, neck, itr, subt, w, cut, h, opt, geo, it_sec):
                             spacing_mm=h)
     for k, v in surf.items():
         if len(v) < 2:
-            raise Failure("rois", f"the {k} load surface was not found on the contour")
+            raise Failure("rois", f"the {k} load surface was not found on the contour",
+                          if_manual=None if k != "head" else
+                          "the head's load surface cannot be placed: the outline facing the acetabulum does not "
+                          "follow the circle; move the circle onto the head's edge")
     geo["load_surfaces"] = surf
     if geo.get("_calibrated", True):
         geo["neck_abmd_g_cm2"] = float(px[masks["neck"]].mean()) if masks["neck"].any() else None

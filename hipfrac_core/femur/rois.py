@@ -132,8 +132,15 @@ def load_surfaces(contour, *, head, p_axes, s_dir, lateral, neck_width_px, cut, 
     rho = np.hypot(*v.T)
     a = np.array([cx, cy]) - np.asarray(p_axes)
     a = a / np.linalg.norm(a)
-    on_circle = np.abs(rho - r) < 1.0
     facing = (v @ a) / np.maximum(rho, 1e-9) >= np.cos(np.radians(60.0))
+    on_circle = np.abs(rho - r) < 1.0
+    if not (on_circle & facing).any():
+        # A manual head circle smaller than the imaged head: the outline facing the acetabulum is the
+        # bone's edge just outside the circle, not the circle; that edge is the head surface (its
+        # median distance from the centre, within +-10 % of the radius).
+        cand = facing & (rho > 0.5 * r) & (rho < 1.5 * r)
+        if cand.any():
+            on_circle = np.abs(rho - float(np.median(rho[cand]))) < max(1.0, 0.1 * r)
     head_idx = runs_where(on_circle & facing)
     # lateral surface of the greater trochanter
     along = (c - p_axes) @ s_dir

@@ -41,14 +41,14 @@ import os
 from typing import Any, Mapping
 
 from hipfrac_core.body.empirical import kroonenberg_force_n
-from hipfrac_core.errors import AssessmentFailed, CalibrationError, HipfracError, InputError
+from hipfrac_core.errors import AssessmentFailed, CalibrationError, CorrectionRefused, HipfracError, InputError
 from hipfrac_core.imaging.image import DXAImage
 from hipfrac_core.io_utils import safe_join
 from hipfrac_core.pipeline import LoadCase, fe_stage, segment_stage
 from hipfrac_core.qa.agreement import MEASURED_STATUSES
 
 __all__ = ["segmentation_corrections", "QUANTITIES", "REFERENCE_BODY", "REFERENCE_LOAD", "SEGMENTATION_KINDS", "review_measurements",
-           "reference_load_dict", "scan_image", "record_review_measurements"]
+           "reference_load_dict", "scan_image", "check_correction", "record_review_measurements"]
 
 #: The quantities :func:`review_measurements` returns, in this order (``neck_fri`` only with aBMD).
 QUANTITIES = ("head_center_x_mm", "head_center_y_mm", "head_radius_mm", "neck_width_mm", "neck_shaft_angle_deg",
@@ -128,9 +128,12 @@ def review_measurements(image: DXAImage | str | os.PathLike, value: Mapping[str,
     ------
     InputError
         A value that is not a mapping of known correction kinds.
+    CorrectionRefused
+        A correction makes a segmentation step impossible (the message names
+        the correction and what to change).
     AssessmentFailed
-        The segmentation fails under these corrections (the message names
-        the step and why).
+        The segmentation fails under these corrections for another reason
+        (the message names the step and why).
     """
     corr = segmentation_corrections(value)
     if not isinstance(image, DXAImage):
@@ -141,6 +144,9 @@ def review_measurements(image: DXAImage | str | os.PathLike, value: Mapping[str,
         image = image.replace(spacing_mm=float(spacing_mm))
     geo = segment_stage(image, side=side, corrections=corr)
     if not geo:
+        refused = CorrectionRefused.from_geometry(geo)
+        if refused is not None:
+            raise refused
         raise AssessmentFailed(f"the segmentation failed at {geo.failed_step} with corrections "
                                f"{sorted(corr) or 'none'}: {geo.reason}")
     head, radius, width = geo.head_center_mm, geo.head_radius_mm, geo.neck_width_mm
@@ -193,13 +199,47 @@ def scan_image(store, item, image_root: str | os.PathLike) -> tuple[DXAImage | N
     return img, None
 
 
+def check_correction(store, item, value: Mapping[str, Any] | None, *, image_root: str | os.PathLike,
+                     neck_abmd_g_cm2: float | None = None) -> dict[str, float] | None:
+    """Re-segment a review item's scan under a correction before it is saved; its measurements.
+
+    A saved correction is used as it is by ``hipfrac cohort --db``, so one
+    that the segmentation cannot run with must not be saved: this is the
+    check ``hipfrac qa review`` makes first.  A value without segmentation
+    corrections (an accept) needs no check and gives None.
+
+    Returns
+    -------
+    dict or None
+        :func:`review_measurements` of the corrected segmentation.
+
+    Raises
+    ------
+    InputError
+        The scan's image is not found under ``image_root`` (the correction
+        cannot be checked, so it is not saved).
+    CorrectionRefused
+        The correction makes a segmentation step impossible.
+    AssessmentFailed
+        The segmentation fails with the correction for another reason.
+    """
+    if not segmentation_corrections(value):
+        return None
+    img, why = scan_image(store, item, image_root)
+    if img is None:
+        raise InputError(f"a correction is checked on its scan before it is saved, but {why}; pass --image-root "
+                         "DIR, the folder the store's scan paths are relative to")
+    return review_measurements(img, value, neck_abmd_g_cm2=neck_abmd_g_cm2)
+
+
 def record_review_measurements(store, item, *, reviewer: str, status: str, value: Mapping[str, Any] | None,
-                               image_root: str | os.PathLike,
-                               neck_abmd_g_cm2: float | None = None) -> tuple[dict | None, str | None]:
+                               image_root: str | os.PathLike, neck_abmd_g_cm2: float | None = None,
+                               measured: Mapping[str, float] | None = None) -> tuple[dict | None, str | None]:
     """Measure a saved decision on ``item`` and record it (``store.add_measurement``, one row per quantity).
 
     Only accepts and corrections measure anything; the image is found with
-    :func:`scan_image`.  A decision that cannot be measured (no image, a
+    :func:`scan_image`.  ``measured``: what :func:`check_correction` already
+    measured for this value (recorded as it is, not measured again).  A decision that cannot be measured (no image, a
     segmentation that fails under its corrections) is not an error: the
     decision stands, and the reason is returned instead.
 
@@ -209,6 +249,10 @@ def record_review_measurements(store, item, *, reviewer: str, status: str, value
     """
     if status not in MEASURED_STATUSES:
         return None, f"a decision of {status!r} measures nothing"
+    if measured is not None:
+        for quantity, v in measured.items():
+            store.add_measurement(item.segmentation_id, reviewer=reviewer, quantity=quantity, value=v)
+        return dict(measured), None
     img, why = scan_image(store, item, image_root)
     if img is None:
         return None, why
