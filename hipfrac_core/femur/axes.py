@@ -57,7 +57,7 @@ def angle_deg(u, v) -> float:
     return float(np.degrees(np.arccos(np.clip(np.dot(_unit(u), _unit(v)), -1.0, 1.0))))
 
 
-def narrowest_section(contour, head_center, p_start, p_end, *, step_px: float, iterations: int = 5,
+def narrowest_section(contour, head_center, p_start, p_end, *, step_px: float, iterations: int = 8,
                       head_radius: float | None = None):
     """Narrowest neck section: the shortest chord perpendicular to the neck axis.
 
@@ -77,7 +77,9 @@ def narrowest_section(contour, head_center, p_start, p_end, *, step_px: float, i
     outline, outside the head.  Without this, a head circle smaller or off
     centre (a manual correction) puts chords inside the head whose end on
     the circle makes them shorter than the neck (a chord at distance t from
-    the centre ends within sqrt(r^2 - t^2) of the axis).
+    the centre ends within sqrt(r^2 - t^2) of the axis).  For an outline
+    built from the circle (its head is the union with the disc); a drawn
+    outline's neck may meet the circle near the waist.
 
     Returns ``(chord (2, 2), width_px)`` or ``(None, None)``.
     """
@@ -96,10 +98,10 @@ def narrowest_section(contour, head_center, p_start, p_end, *, step_px: float, i
         pts = c + t[:, None] * d
         ends = chord_through(pts, np.broadcast_to(n, pts.shape), contour)
         w = np.hypot(*(ends[:, 1] - ends[:, 0]).T)
+        w = np.where(np.isfinite(w), w, np.inf)
         if head_radius is not None:
             inner = np.min(np.hypot(*(ends - c).transpose(2, 0, 1)), axis=1)  # (K,) nearer end's distance
-            w = np.where(inner > head_radius + 0.5, w, np.nan)
-        w = np.where(np.isfinite(w), w, np.inf)
+            w = np.where(inner > head_radius + 0.5, w, np.inf)
         k = int(np.argmin(w))
         if not np.isfinite(w[k]):
             return None, None
@@ -119,7 +121,7 @@ def narrowest_section(contour, head_center, p_start, p_end, *, step_px: float, i
         best = (ek, float(np.hypot(*(ek[1] - ek[0]))))
         m = 0.5 * (ek[0] + ek[1])
         d_new = _unit(m - c)
-        if np.dot(d_new, d) > np.cos(np.radians(0.01)):
+        if np.dot(d_new, d) > np.cos(np.radians(0.0005)):
             break
         d = d_new
     return best

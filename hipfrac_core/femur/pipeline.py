@@ -153,7 +153,9 @@ def downstream(px, sm, T, bone, femur0, head, cut, s0, lateral, h, opt, geo, *, 
         region = (nr[0], nr[1])
     else:
         region = auto_region
-    sec, w = ax.narrowest_section(c, head[:2], region[0], region[1], step_px=0.25 / h, head_radius=head[2])
+    # an outline built from the head circle has chords ending on it inside the head (not the user's own)
+    sec, w = ax.narrowest_section(c, head[:2], region[0], region[1], step_px=0.25 / h,
+                                  head_radius=head[2] if user_contour is None else None)
     if sec is None:
         raise Failure("neck", "no chord crosses the femoral neck in the neck region",
                       if_manual=None if neck_region is not None else

@@ -64,11 +64,16 @@ def test_qa_workflow(scans, tmp_path, capsys):
     code, r = _run(["qa", "review", str(second["id"]), "--db", db, "--reviewer", "dr.b",
                     "--reject", "motion blur", "--json"], capsys)
     assert r["item"]["status"] == "rejected" and r["item"]["comment"] == "motion blur" and r["measurements"] is None
-    code, r, err = _run(["qa", "review", str(third["id"]), "--db", db, "--reviewer", "dr.b", "--neck-region",
-                         "80,120,130,150", "--image-root", str(tmp_path), "--json"], capsys, with_stderr=True)
-    assert len(err.splitlines()) == 1 and "measurements skipped" in err and str(tmp_path) in err
-    assert r["item"]["value"] == {"neck_region": [[80.0, 120.0], [130.0, 150.0]]} and r["measurements"] is None
-    assert "not under --image-root" in r["measurements_skipped"]
+    # a correction is checked on its scan before it is saved: without the image it is refused, nothing saved
+    with pytest.raises(InputError, match="checked on its scan.*not under --image-root"):
+        _run(["qa", "review", str(third["id"]), "--db", db, "--reviewer", "dr.b", "--neck-region",
+              "80,120,130,150", "--image-root", str(tmp_path), "--json"], capsys)
+    with Store(db) as s:
+        assert s.open_review(third["id"]).version == third["version"]
+    code, r = _run(["qa", "review", str(third["id"]), "--db", db, "--reviewer", "dr.b", "--neck-region",
+                    "80,120,130,150", "--image-root", str(root), "--json"], capsys)
+    assert r["item"]["value"] == {"neck_region": [[80.0, 120.0], [130.0, 150.0]]}
+    assert r["measurements"]["neck_width_mm"] > 0 and r["measurements_skipped"] is None
     code, st = _run(["qa", "status", "--db", db, "--json"], capsys)
     assert st["by_status"] == {"corrected": 2, "rejected": 1}
     flags = [i["flags"] for i in q["items"]]
