@@ -91,14 +91,15 @@ def downstream(px, sm, T, bone, femur0, head, cut, s0, lateral, h, opt, geo, *, 
         c = ct.clip_polygon_halfplane(np.asarray(user_contour, float), cut[0], cut[1])
         femur = rs.polygon_pixels(px.shape, c)
     else:
-        femur, _cut = ct.separate_femur(bone, femur0, head[:2], head[2], 1.0 / h + 2.0)
-        if femur is None:
+        separated, _cut = ct.separate_femur(bone, femur0, head[:2], head[2], 1.0 / h + 2.0)
+        if separated is None:
             grow = 1.0 + max(ct.CUT_GROWTH)
             raise Failure("contour", f"the pelvis cannot be separated from the femur: no cut up to {grow:.1f} head "
                                      "radii round the head circle parts them; expected the pelvis to meet the femur "
                                      "across the femoral head only",
                           if_manual="the pelvis stays joined to the femur: the circle does not cover the femoral "
                                     "head where the acetabulum overlaps it; make it larger or move it onto the head")
+        femur = separated
         gy, gx = np.gradient(sm)
         edge = femur ^ np.pad(femur[1:-1, 1:-1], 1)  # rough boundary pixels
         gscale = float(np.median(np.hypot(gx, gy)[edge])) if edge.any() else 1.0

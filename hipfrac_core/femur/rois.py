@@ -20,7 +20,9 @@ lateral surface of the greater trochanter (contour points proximal to the
 axes' intersection + 0.5 neck widths whose lateral coordinate is within
 4 mm of the most lateral such point, the run round it); ``head`` = the head
 surface facing the acetabulum (contour points on the head circle whose
-outward normal is within 60 deg of the neck axis pointing into the head);
+outward normal is within 60 deg of the neck axis pointing into the head;
+for a manual circle smaller than the imaged head, the outline there, the
+bone's edge just outside it);
 ``distal`` = the straight distal cut.
 
 >>> import numpy as np

@@ -12,8 +12,9 @@ reports in ``failed_step``:
                three points (two Harris corners at the head-neck junction + the apex
                on the neck axis), refined by a least-squares fit to the head edge;
                fallback to the edge fit alone when the corners are not found;
-``contour``    femur mask (pelvis cut off with the head circle), sub-pixel zero level
-               of phi closed by a straight distal cut; must not touch other borders;
+``contour``    femur mask (pelvis cut off with the head circle, the cut widened up to
+               1.3 radii until the pelvis comes off), sub-pixel zero level of phi
+               closed by a straight distal cut; must not touch other borders;
 ``shaft``      shaft axis from six shaft cross-sections (fewer, with a warning, when the
                field ends a short way below the lesser trochanter);
 ``neck``       narrowest neck in the neck region, neck axis orthogonal to it;
@@ -25,7 +26,15 @@ reports in ``failed_step``:
 Manual corrections (``head_circle``, ``neck_region``, ``contour``) replace
 the automatic result of their step; every later step is recomputed from
 them and a :class:`~hipfrac_core.femur.geometry.Correction` records the
-value and what the automatic step had found.
+value and what the automatic step had found.  A manual head circle a little
+off (+-10 % radius, 8 px centre) segments near the automatic neck.  One that
+makes a step impossible -- outside the image, off the bone (under
+:data:`~hipfrac_core.femur.manual_head.MIN_HEAD_BONE_FRACTION` of it on bone), or failing a later step that
+the automatic circle passes -- gives a failure blamed on it:
+``refused_correction = "head_circle"``, and a ``reason`` that starts "with
+the manual head circle (...)" and says what to change
+(:meth:`hipfrac_core.errors.CorrectionRefused.from_geometry` turns it into
+the error).
 
 A colour export's inpainted overlay (``DXAImage.overlay_mask``) gives a
 warning with the fraction filled; the ``head`` and ``neck`` steps refuse
@@ -57,6 +66,7 @@ from scipy import ndimage
 
 from hipfrac_core.femur import contour as ct
 from hipfrac_core.femur import head as hd
+from hipfrac_core.femur import manual_head as mh
 from hipfrac_core.femur.geometry import Correction, FemurGeometry, HeadEvidence
 from hipfrac_core.femur.pipeline import Failure, check_overlay, downstream
 from hipfrac_core.imaging import overlay as ov
@@ -257,21 +267,13 @@ def _run(px, h, side, head_circle, neck_region, user_contour, opt, geo):
     geo["head_radius_px"] = float(head[2])
     cx, cy, r = head
     manual = head_circle is not None
-    if cx - r < -1 or cy - r < -1 or cx + r > cols or (cy + r > rows):
-        if manual:
-            raise Failure("head", f"{_circle_words(head, auto_head)} reaches outside the {cols} x {rows} px image; "
-                                  "make it smaller or move it inside the image", correction="head_circle")
-        raise Failure("head", "the femoral head circle extends outside the image; the head is cut off "
-                              "by the image border")
     yy, xx = np.mgrid[0:rows, 0:cols]
     disc = (xx - cx) ** 2 + (yy - cy) ** 2 <= r * r
     if manual:
-        covered = float(bone[disc].mean()) if disc.any() else 0.0
-        if covered < MIN_HEAD_BONE_FRACTION:
-            raise Failure("head", f"{_circle_words(head, auto_head)} lies off the femoral head: only "
-                                  f"{100 * covered:.0f} % of it covers bone (expected at least "
-                                  f"{100 * MIN_HEAD_BONE_FRACTION:.0f} %); move it onto the head",
-                          correction="head_circle")
+        mh.check_manual_circle(head, auto_head, bone, disc)
+    elif cx - r < -1 or cy - r < -1 or cx + r > cols or (cy + r > rows):
+        raise Failure("head", "the femoral head circle extends outside the image; the head is cut off "
+                              "by the image border")
     if geo.get("_overlay") is not None:
         check_overlay(geo["_overlay"], disc, "head", "femoral head disc", "the head circle")
     try:
@@ -280,53 +282,14 @@ def _run(px, h, side, head_circle, neck_region, user_contour, opt, geo):
     except Failure as f:
         if not manual:
             raise
-        raise _blame_circle(f, head, px, pre, h, opt, geo, neck_region, user_contour) from None
+
+        def rerun() -> None:  # the same steps from the automatic circle, into a scratch record
+            scratch = _Geo(warnings=[], corrections=[], _overlay=geo.get("_overlay"), _calibrated=geo.get("_calibrated"))
+            downstream(px, sm, T, bone, femur0, auto_head, cut, s0, lateral, h, opt, scratch,
+                       neck_region=neck_region, user_contour=user_contour)
+
+        raise mh.blame_circle(f, head, auto_head, None if auto_head is None else rerun) from None
     geo["head_evidence"] = _head_evidence(sm, T, head, method, h, geo)
-
-
-#: A manual head circle must lie on bone over at least this fraction of its disc: the head is bone
-#: throughout (thesis Section 5.1, the head circle fitted to the femoral head), and a circle 10 % too
-#: large or 8 px off centre still covers bone over 80 % or more (the rest joint space and pelvis).
-MIN_HEAD_BONE_FRACTION = 0.6
-
-#: The steps in the order :func:`segment_femur` runs them (module docstring).
-STEPS = ("input", "threshold", "femur", "side", "head", "contour", "shaft", "neck", "sections", "rois")
-
-
-def _circle_words(head, auto_head) -> str:
-    """"with the manual head circle (x ..., y ..., radius ... px; automatic: ...)", for a refusal."""
-    def words(c):
-        return f"x {c[0]:.1f}, y {c[1]:.1f}, radius {c[2]:.1f} px"
-
-    auto = "" if auto_head is None else f"; automatic: {words(auto_head)}"
-    return f"with the manual head circle ({words(head)}{auto})"
-
-
-def _blame_circle(f: Failure, head, px, pre: "_Prefix", h, opt, geo, neck_region, user_contour) -> Failure:
-    """The failure ``f`` of a step after a manual head circle, blamed on the circle when it is the cause.
-
-    The same steps are re-run from the automatic circle: when they fail
-    there too (at that step or earlier), the image is the cause and ``f``
-    is returned as it was.  Otherwise a check that only the circle can
-    fail (``f.if_manual``) says so in its own words, and any other step is
-    said to fail with the circle where the automatic one passes.  Without
-    an automatic circle, only the ``if_manual`` checks are blamed on it.
-    """
-    if pre.auto_head is not None:
-        scratch = _Geo(warnings=[], corrections=[], _overlay=geo.get("_overlay"), _calibrated=geo.get("_calibrated"))
-        try:
-            downstream(px, pre.sm, pre.T, pre.bone, pre.femur0, pre.auto_head, pre.cut, pre.s0, pre.lateral, h, opt,
-                       scratch, neck_region=neck_region, user_contour=user_contour)
-        except Failure as g:
-            if STEPS.index(g.step) <= STEPS.index(f.step):
-                return f  # the automatic circle fails there too: not the correction's doing
-    words = _circle_words(head, pre.auto_head)
-    if f.if_manual:
-        return Failure(f.step, f"{words} {f.if_manual}", correction="head_circle")
-    if pre.auto_head is None:
-        return f
-    return Failure(f.step, f"{words} the {f.step} step fails ({f.reason}), which the automatic circle passes; "
-                           "move the circle onto the femoral head, or reset it", correction="head_circle")
 
 
 def _head_evidence(sm, T, head, method, h, geo) -> HeadEvidence:

@@ -109,7 +109,7 @@ def test_a_far_too_small_circle_says_the_pelvis_stays_joined(case):
 
 def test_a_circle_reaching_outside_the_image_is_refused_as_the_correction(case):
     image, auto = case
-    (cx, cy), r = auto.head_center_px, auto.head_radius_px
+    cx, r = auto.head_center_px[0], auto.head_radius_px
     g = segment_femur(image, head_circle=(cx, 0.5 * r, r))  # its top half a radius above the image
     assert not g and g.failed_step == "head" and g.refused_correction == "head_circle"
     assert "reaches outside" in g.reason and "cut off" not in g.reason
