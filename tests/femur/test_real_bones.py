@@ -48,3 +48,21 @@ def test_phantom_ranges_cover_real_anatomy(real):
     assert 0.55 <= g.neck_width_mm / (2 * pr.head_radius_mm) <= 0.8
     # neck-shaft angle: the phantom spans 123-135 deg; real femurs range wider (about 115-140 deg)
     assert 112.0 <= g.neck_shaft_angle_deg <= 142.0
+
+
+@pytest.mark.parametrize("scale, angle", [(0.9, None), (1.1, None)] + [(1.0, a) for a in range(0, 360, 45)])
+def test_real_femur_takes_a_plausible_head_correction(real, scale, angle):
+    """Issue 20 on real anatomy: radius x0.9/x1.1 or the centre 8 px off (the LHDL femur with its pelvis failed
+    with "cut off by the image's top, right border" at 8 px): it segments, keeps the circle, and the narrowest
+    neck is within 6 % of the automatic width (measured: at most 4.8 %)."""
+    pr, auto = real
+    (cx, cy), r = auto.head_center_px, auto.head_radius_px
+    if angle is None:
+        hc = (cx, cy, scale * r)
+    else:
+        hc = (cx + 8.0 * np.cos(np.radians(angle)), cy + 8.0 * np.sin(np.radians(angle)), r)
+    img = DXAImage.from_array(pr.pixels, spacing_mm=pr.spacing_mm, intensity="areal_bmd_g_cm2", scan_type="hip")
+    g = segment_femur(img, head_circle=hc)
+    assert g, (g.failed_step, g.reason)
+    assert g.head_center_px == pytest.approx(hc[:2]) and g.head_radius_px == pytest.approx(hc[2])
+    assert abs(g.neck_width_mm / auto.neck_width_mm - 1) < 0.06
