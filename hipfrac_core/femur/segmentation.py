@@ -12,8 +12,9 @@ reports in ``failed_step``:
                three points (two Harris corners at the head-neck junction + the apex
                on the neck axis), refined by a least-squares fit to the head edge;
                fallback to the edge fit alone when the corners are not found;
-``contour``    femur mask (pelvis cut off with the head circle), sub-pixel zero level
-               of phi closed by a straight distal cut; must not touch other borders;
+``contour``    femur mask (pelvis cut off with the head circle, the cut widened up to
+               1.3 radii until the pelvis comes off), sub-pixel zero level of phi
+               closed by a straight distal cut; must not touch other borders;
 ``shaft``      shaft axis from six shaft cross-sections (fewer, with a warning, when the
                field ends a short way below the lesser trochanter);
 ``neck``       narrowest neck in the neck region, neck axis orthogonal to it;
@@ -25,7 +26,15 @@ reports in ``failed_step``:
 Manual corrections (``head_circle``, ``neck_region``, ``contour``) replace
 the automatic result of their step; every later step is recomputed from
 them and a :class:`~hipfrac_core.femur.geometry.Correction` records the
-value and what the automatic step had found.
+value and what the automatic step had found.  A manual head circle a little
+off (+-10 % radius, 8 px centre) segments near the automatic neck.  One that
+makes a step impossible -- outside the image, off the bone (under
+:data:`~hipfrac_core.femur.manual_head.MIN_HEAD_BONE_FRACTION` of it on bone), or failing a later step that
+the automatic circle passes -- gives a failure blamed on it:
+``refused_correction = "head_circle"``, and a ``reason`` that starts "with
+the manual head circle (...)" and says what to change
+(:meth:`hipfrac_core.errors.CorrectionRefused.from_geometry` turns it into
+the error).
 
 A colour export's inpainted overlay (``DXAImage.overlay_mask``) gives a
 warning with the fraction filled; the ``head`` and ``neck`` steps refuse
@@ -57,6 +66,7 @@ from scipy import ndimage
 
 from hipfrac_core.femur import contour as ct
 from hipfrac_core.femur import head as hd
+from hipfrac_core.femur import manual_head as mh
 from hipfrac_core.femur.geometry import Correction, FemurGeometry, HeadEvidence
 from hipfrac_core.femur.pipeline import Failure, check_overlay, downstream
 from hipfrac_core.imaging import overlay as ov
@@ -143,6 +153,8 @@ def segment_femur(image: DXAImage, *, side: str | None = None, head_circle=None,
         _run(px, spacing, side, head_circle, neck_region, contour, options, geo)
     except Failure as f:
         geo.update(failed_step=f.step, reason=f.reason)
+        if f.correction is not None:
+            geo["refused_correction"] = f.correction
     # Anything else is a bug in a step and propagates as one: dressing it as a failed
     # segmentation would tell the user the image is bad when the code is.
     return _to_geometry(geo, spacing, shape, side)
@@ -254,15 +266,29 @@ def _run(px, h, side, head_circle, neck_region, user_contour, opt, geo):
     geo["head_center_px"] = (float(head[0]), float(head[1]))
     geo["head_radius_px"] = float(head[2])
     cx, cy, r = head
-    if cx - r < -1 or cy - r < -1 or cx + r > cols or (cy + r > rows):
+    manual = head_circle is not None
+    yy, xx = np.mgrid[0:rows, 0:cols]
+    disc = (xx - cx) ** 2 + (yy - cy) ** 2 <= r * r
+    if manual:
+        mh.check_manual_circle(head, auto_head, bone, disc)
+    elif cx - r < -1 or cy - r < -1 or cx + r > cols or (cy + r > rows):
         raise Failure("head", "the femoral head circle extends outside the image; the head is cut off "
                               "by the image border")
     if geo.get("_overlay") is not None:
-        yy, xx = np.mgrid[0:rows, 0:cols]
-        check_overlay(geo["_overlay"], (xx - cx) ** 2 + (yy - cy) ** 2 <= r * r, "head", "femoral head disc",
-                      "the head circle")
-    downstream(px, sm, T, bone, femur0, head, cut, s0, lateral, h, opt, geo,
-               neck_region=neck_region, user_contour=user_contour)
+        check_overlay(geo["_overlay"], disc, "head", "femoral head disc", "the head circle")
+    try:
+        downstream(px, sm, T, bone, femur0, head, cut, s0, lateral, h, opt, geo,
+                   neck_region=neck_region, user_contour=user_contour)
+    except Failure as f:
+        if not manual:
+            raise
+
+        def rerun() -> None:  # the same steps from the automatic circle, into a scratch record
+            scratch = _Geo(warnings=[], corrections=[], _overlay=geo.get("_overlay"), _calibrated=geo.get("_calibrated"))
+            downstream(px, sm, T, bone, femur0, auto_head, cut, s0, lateral, h, opt, scratch,
+                       neck_region=neck_region, user_contour=user_contour)
+
+        raise mh.blame_circle(f, head, auto_head, None if auto_head is None else rerun) from None
     geo["head_evidence"] = _head_evidence(sm, T, head, method, h, geo)
 
 
