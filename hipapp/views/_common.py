@@ -6,6 +6,7 @@ import html
 import panel as pn
 
 from ..state import COMPUTING, INTERNAL_ERROR
+from .number_box import FloatBox
 
 __all__ = ["message_pane", "fmt", "table_html", "NumberField", "later", "session_doc", "from_thread"]
 
@@ -109,9 +110,10 @@ class NumberField(pn.viewable.Viewer):
         lo, hi = self.bounds
         rng = f"{_num(lo)} to {_num(hi)}"
         label = f"{label} ({unit}, {rng}" + (f"; empty: {empty})" if empty else ")")
-        self.widget = pn.widgets.FloatInput(name=label, value=getattr(owner, pname), step=step, width=width,
-                                            css_classes=[css_class or f"hipapp-{pname}"],
-                                            stylesheets=["label { white-space: normal; }"])
+        # FloatBox: "not given" is an empty box with its placeholder, never "NaN" (issue 20)
+        self.widget = FloatBox(name=label, value=getattr(owner, pname), step=step, width=width,
+                               placeholder=empty or "", css_classes=[css_class or f"hipapp-{pname}"],
+                               stylesheets=["label { white-space: normal; }"])
         self.message = pn.pane.HTML("", visible=False, width=width, margin=(0, 10, 5, 10),
                                     css_classes=["hipapp-range-msg", f"hipapp-range-msg-{pname}"],
                                     styles={"color": "#b00020", "font-size": "0.85em"})

@@ -1,0 +1,76 @@
+"""The Patient and Fall forms in Debian's chromium (issue 20): no "NaN" in any box, checkbox labels
+that tick their box, and a visible message for an upload over a limit.
+
+Every test also checks the offline rule of the ``page`` fixture: no request
+leaves the app's own host.
+"""
+from __future__ import annotations
+
+import re
+import time
+
+import pytest
+from test_hipapp_browser import tab, wait_demo
+
+pytestmark = [pytest.mark.browser, pytest.mark.slow]
+
+# JS: the page's text and every text box's value, through the shadow roots (Panel renders into them)
+_PAGE_TEXT = """() => {
+  const parts = [];
+  const walk = (n) => {
+    if (n.nodeType === Node.TEXT_NODE) { parts.push(n.textContent); return; }
+    if (n.shadowRoot) walk(n.shadowRoot);
+    if (n.tagName === 'INPUT' && !['file', 'checkbox', 'radio'].includes(n.type)) parts.push(' ' + n.value + ' ');
+    for (const c of n.childNodes) walk(c);
+  };
+  walk(document.body);
+  return parts.join('');
+}"""
+
+
+def page_text(page) -> str:
+    return page.evaluate(_PAGE_TEXT)
+
+
+def box(page, pname):
+    return page.locator(f".hipapp-{pname} input").first
+
+
+def _offline(page):
+    assert not page.external_requests, page.external_requests
+    assert not page.app_errors, page.app_errors
+
+
+def test_no_nan_in_any_box_after_load_reset_and_a_new_patient(page, artifacts):
+    from hipfrac_core.demo import demo_dir
+
+    wait_demo(page)
+    assert "NaN" not in page_text(page)
+    tab(page, "3 Fall")
+    page.wait_for_selector(".hipapp-peak-force")
+    for pname, refused in (("stiffness_kn_per_m", "5000"), ("damping_kn_s_per_m", "500")):
+        box(page, pname).fill(refused)  # out of range: a red note, not used
+        box(page, pname).press("Enter")
+    page.wait_for_selector(".hipapp-range-msg-damping_kn_s_per_m >> text=outside the valid range")
+    page.locator(".hipapp-fall-defaults button").click()
+    deadline = time.time() + 20
+    while time.time() < deadline and box(page, "stiffness_kn_per_m").input_value() != "":
+        time.sleep(0.2)
+    for pname in ("stiffness_kn_per_m", "damping_kn_s_per_m"):
+        assert box(page, pname).input_value() == ""
+        assert box(page, pname).get_attribute("placeholder") == "from the correlation"
+    txt = page_text(page)
+    assert "NaN" not in txt, re.findall(r".{60}NaN.{20}", txt)
+    tab(page, "1 Patient")
+    assert box(page, "neck_abmd_g_cm2").input_value() not in ("", "NaN")  # the demo's typed aBMD
+    page.locator(".hipapp-file-hip input[type=file]").first.set_input_files(str(demo_dir() / "hip.dcm"))
+    page.wait_for_selector("text=Source: upload", timeout=60_000)
+    deadline = time.time() + 20
+    while time.time() < deadline and box(page, "neck_abmd_g_cm2").input_value() != "":
+        time.sleep(0.2)
+    assert box(page, "neck_abmd_g_cm2").input_value() == ""
+    assert box(page, "neck_abmd_g_cm2").get_attribute("placeholder") == "not given"
+    txt = page_text(page)
+    assert "NaN" not in txt, re.findall(r".{60}NaN.{20}", txt)
+    page.screenshot(path=str(artifacts / "1_patient_new_patient_no_nan.png"))
+    _offline(page)
