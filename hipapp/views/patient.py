@@ -16,6 +16,7 @@ import param
 from ..history import history_of
 from ..state import IMAGE_KINDS, MAX_UPLOAD_BYTES, AppState, HipfracError, internal_error, refusal_text
 from ._common import NumberField, fmt, table_html
+from .checkbox import LabelledCheckbox
 
 __all__ = ["PatientView", "SAME_PATIENT_LABEL"]
 
@@ -43,8 +44,8 @@ class PatientView(pn.viewable.Viewer):
         self.param.watch(self._on_db, ["db"])
         self.demo_button = w.Button(name="Load demo patient", button_type="primary", css_classes=["hipapp-demo"])
         self.demo_button.on_click(self._load_demo)
-        self.same_patient = w.Checkbox.from_param(s.param.same_patient, name=SAME_PATIENT_LABEL,
-                                                   css_classes=["hipapp-same-patient"])
+        # its words tick it (a Bokeh Checkbox's label is a <div> a click on which did nothing: issue 20)
+        self.same_patient = LabelledCheckbox(s, "same_patient", SAME_PATIENT_LABEL, css_class="hipapp-same-patient")
         self.files = {kind: w.FileInput(accept=_ACCEPT, css_classes=[f"hipapp-file-{kind}"]) for kind in IMAGE_KINDS}
         for kind, widget in self.files.items():
             widget.param.watch(lambda e, kind=kind: self._upload(kind), "value")

@@ -22,6 +22,7 @@ import param
 from ..history import history_of
 from ..state import AppState, HipfracError, internal_error, refusal_text
 from ._common import fmt, from_thread, message_pane, session_doc, table_html
+from .checkbox import LabelledCheckbox
 
 __all__ = ["ReportView"]
 
@@ -43,19 +44,21 @@ class ReportView(pn.viewable.Viewer):
                                        styles={"font-size": "0.9em"})
         self.param.watch(self._on_db, ["db"])
         self.history.param.watch(lambda *e: self._refresh_store_note(), ["db"])
-        self.identifiers = pn.widgets.Checkbox.from_param(
-            s.param.include_identifiers, name="Include patient identifiers from DICOM (off: de-identified)")
-        self.include_ensemble = pn.widgets.Checkbox.from_param(
-            s.param.include_ensemble, name="Include the fall ensemble (the FRI over many simulated falls)",
-            css_classes=["hipapp-include-ensemble"])
+        # tick boxes whose words tick them (issue 20)
+        self.identifiers = LabelledCheckbox(s, "include_identifiers",
+                                            "Include patient identifiers from DICOM (off: de-identified)",
+                                            css_class="hipapp-include-identifiers")
+        self.include_ensemble = LabelledCheckbox(
+            s, "include_ensemble", "Include the fall ensemble (the FRI over many simulated falls)",
+            css_class="hipapp-include-ensemble")
         self.ensemble_note = pn.pane.HTML("", css_classes=["hipapp-report-ensemble"], sizing_mode="stretch_width",
                                           styles={"font-size": "0.9em"})
         self.folder = pn.widgets.TextInput(name="Output folder (default: this case's own folder)", width=480,
                                            css_classes=["hipapp-output-folder"])
         self.folder.param.watch(self._typed_folder, "value")
-        self.replace = pn.widgets.Checkbox.from_param(
-            s.param.replace_report, name="Replace the report of another case in that folder (this write only)",
-            css_classes=["hipapp-replace-report"])
+        self.replace = LabelledCheckbox(
+            s, "replace_report", "Replace the report of another case in that folder (this write only)",
+            css_class="hipapp-replace-report")
         self.write = pn.widgets.Button(name="Write report to folder", button_type="primary", css_classes=["hipapp-write"])
         self.write.on_click(self._write)
         self.downloads = [

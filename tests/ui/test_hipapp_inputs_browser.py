@@ -6,11 +6,12 @@ leaves the app's own host.
 """
 from __future__ import annotations
 
+import json
 import re
 import time
 
 import pytest
-from test_hipapp_browser import tab, wait_demo
+from test_hipapp_browser import tab, text_of, wait_demo
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
@@ -73,4 +74,47 @@ def test_no_nan_in_any_box_after_load_reset_and_a_new_patient(page, artifacts):
     txt = page_text(page)
     assert "NaN" not in txt, re.findall(r".{60}NaN.{20}", txt)
     page.screenshot(path=str(artifacts / "1_patient_new_patient_no_nan.png"))
+    _offline(page)
+
+
+def _checkbox(page, css_class):
+    return page.locator(f".{css_class} input[type=checkbox]").first
+
+
+def test_clicking_same_patients_words_ticks_it_and_a_whole_body_upload_keeps_the_hip(page, artifacts):
+    from hipfrac_core.demo import demo_dir
+
+    wait_demo(page)
+    assert not _checkbox(page, "hipapp-same-patient").is_checked()
+    page.locator(".hipapp-same-patient").get_by_text("Same patient (keep the other scan").click()
+    assert _checkbox(page, "hipapp-same-patient").is_checked()
+    time.sleep(0.5)  # the tick reaches the server before the file does
+    # the model's value: a whole-body upload keeps the demo's hip scan (off, it would clear it)
+    page.locator(".hipapp-file-whole_body input[type=file]").first.set_input_files(str(demo_dir() / "whole_body.dcm"))
+    page.wait_for_selector("text=Source: demo + upload", timeout=60_000)
+    assert "Hip DXA: demo patient" in text_of(page, ".hipapp-image-hip")
+    assert "uploaded file whole_body.dcm" in text_of(page, ".hipapp-image-whole_body")
+    # the words untick it too
+    page.locator(".hipapp-same-patient").get_by_text("Same patient (keep the other scan").click()
+    assert not _checkbox(page, "hipapp-same-patient").is_checked()
+    page.screenshot(path=str(artifacts / "1_patient_same_patient_label.png"))
+    _offline(page)
+
+
+def test_clicking_include_identifiers_words_ticks_it_and_the_report_has_them(page, artifacts, tmp_path):
+    wait_demo(page)
+    tab(page, "6 Report")
+    words = page.locator(".hipapp-include-identifiers").get_by_text("Include patient identifiers from DICOM")
+    words.wait_for()
+    assert not _checkbox(page, "hipapp-include-identifiers").is_checked()
+    words.click()
+    assert _checkbox(page, "hipapp-include-identifiers").is_checked()
+    time.sleep(1.0)
+    with page.expect_download(timeout=120_000) as dl:
+        page.locator(".hipapp-download-json").locator("button, a").first.click()
+    path = tmp_path / "report.json"
+    dl.value.save_as(path)
+    rep = json.loads(path.read_text())
+    assert rep["report"]["include_identifiers"] is True, rep["report"]  # the model's value is on
+    assert "DEMO-0001" in path.read_text()  # ... and the report has the demo DICOM's Patient ID
     _offline(page)
