@@ -386,7 +386,9 @@ def main(argv=None) -> int:
         show=not args.no_browser,
         websocket_origin=origins,
         title="hipfrac review" if args.qa is not None else "hipfrac",
-        # uploads arrive base64-encoded over the websocket: cap the message size
+        # uploads arrive base64-encoded (4/3 of the file) in one websocket message: cap the message size just
+        # above the largest accepted file's; a file over the upload limit is refused in the browser before it
+        # is sent (hipapp.views.upload_guard), so no upload meets this cap and drops the connection
         websocket_max_message_size=int(MAX_UPLOAD_BYTES * 1.4) + 2**20,
         threaded=False,
     )

@@ -15,20 +15,31 @@ from typing import Any, Callable
 
 from hipfrac_core.body.fall import THESIS_INITIAL_CONDITIONS
 from hipfrac_core.errors import HipfracError, InputError
+from hipfrac_core.units import format_sizes
 
-__all__ = ["MAX_UPLOAD_BYTES", "MAX_RECORDING_BYTES", "checked_upload", "STEPS", "THESIS_FALL_DEFAULTS", "INTERNAL_ERROR",
+__all__ = ["MAX_UPLOAD_BYTES", "MAX_RECORDING_BYTES", "checked_upload", "oversize_text", "STEPS", "THESIS_FALL_DEFAULTS", "INTERNAL_ERROR",
            "IMAGE_KINDS", "COMPUTING", "plain_words", "refusal_text", "internal_error", "StepOutcome",
            "run_step", "needs"]
 
 log = logging.getLogger("hipapp")
 
-#: Largest accepted upload (a DXA export is a few MB; 64 MB leaves room for
+#: Largest accepted upload (a DXA export is a few MiB; 64 MiB leaves room for
 #: uncompressed whole-body DICOM while refusing accidental huge files).
 MAX_UPLOAD_BYTES = 64 * 1024 * 1024
 
 #: Largest accepted torque recording: a 200 frames/s marker CSV of a 2 s
-#: fall is ~50 kB, so 8 MB refuses a wrong file without limiting real ones.
+#: fall is ~50 kB, so 8 MiB refuses a wrong file without limiting real ones.
 MAX_RECORDING_BYTES = 8 * 1024 * 1024
+
+
+def oversize_text(size: int, name: str, label: str, limit: int) -> str:
+    """The line for an uploaded file over the limit, the size and the limit in one unit (binary, as the CLI's).
+
+    >>> oversize_text(100 * 2**20, "big.dcm", "Hip DXA", MAX_UPLOAD_BYTES)
+    "the Hip DXA file 'big.dcm' is 100.0 MiB; the limit is 64.0 MiB"
+    """
+    got, most = format_sizes(size, limit)
+    return f"the {label} file {name!r} is {got}; the limit is {most}"
 
 
 def checked_upload(data: bytes | None, name: str, label: str, limit: int) -> bytes:
@@ -36,8 +47,7 @@ def checked_upload(data: bytes | None, name: str, label: str, limit: int) -> byt
     if data is None or len(data) == 0:
         raise InputError(f"the {label} file {name!r} is empty")
     if len(data) > limit:
-        raise InputError(f"the {label} file {name!r} is {len(data) / 2**20:.1f} MB; "
-                         f"the limit is {limit / 2**20:.0f} MB")
+        raise InputError(oversize_text(len(data), name, label, limit))
     return bytes(data)
 
 STEPS = ("patient", "contour", "fall", "animation", "stress", "report")

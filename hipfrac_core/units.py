@@ -30,6 +30,8 @@ __all__ = [
     "g_cm3_to_kg_m3",
     "bmi",
     "unit_of",
+    "format_size",
+    "format_sizes",
 ]
 
 #: Unit suffixes of the core's names, longest first, and how a person writes them.
@@ -120,3 +122,59 @@ def bmi(*, mass_kg: float, height_m: float) -> float:
             f"bmi needs positive mass_kg and height_m, got mass_kg={mass_kg!r}, height_m={height_m!r}"
         )
     return mass_kg / height_m**2
+
+
+#: Binary size units (IEC 80000-13): 1 KiB = 1024 B, 1 MiB = 1024 KiB, ...
+_SIZE_UNITS = ("B", "KiB", "MiB", "GiB", "TiB")
+
+
+def _size_unit(n_bytes: float) -> int:
+    k = 0
+    while k < len(_SIZE_UNITS) - 1 and abs(n_bytes) >= 1024 ** (k + 1):
+        k += 1
+    return k
+
+
+def _in_unit(n_bytes: float, k: int, digits: int) -> str:
+    if k == 0:
+        return f"{int(n_bytes)} B"
+    return f"{n_bytes / 1024**k:.{digits}f} {_SIZE_UNITS[k]}"
+
+
+def format_size(n_bytes: float) -> str:
+    """A size in bytes as every message of hipfrac writes it: binary units, one decimal.
+
+    The one formatter of sizes (the CLI's, the loader's and the GUI's
+    messages): binary units (1 MiB = 2**20 bytes), the largest unit the
+    size reaches, one decimal; bytes as a whole number.
+
+    >>> format_size(64 * 2**20), format_size(67_300_000), format_size(8 * 2**20)
+    ('64.0 MiB', '64.2 MiB', '8.0 MiB')
+    >>> format_size(512), format_size(50_000), format_size(3 * 2**30)
+    ('512 B', '48.8 KiB', '3.0 GiB')
+    """
+    return _in_unit(n_bytes, _size_unit(n_bytes), 1)
+
+
+def format_sizes(size: float, limit: float) -> tuple[str, str]:
+    """A size and the limit it is compared with, in the limit's unit, told apart.
+
+    Both are written in the unit :func:`format_size` writes ``limit`` in,
+    with as many decimals as it takes (up to three) for two different sizes
+    to read differently; beyond that the exact byte counts are added.
+
+    >>> format_sizes(67_300_000, 64 * 2**20)
+    ('64.2 MiB', '64.0 MiB')
+    >>> format_sizes(64 * 2**20 + 2**11, 64 * 2**20)
+    ('64.002 MiB', '64.000 MiB')
+    >>> format_sizes(64 * 2**20 + 1, 64 * 2**20)
+    ('64.000 MiB (67,108,865 bytes)', '64.000 MiB (67,108,864 bytes)')
+    >>> format_sizes(100 * 2**20, 64 * 2**20)
+    ('100.0 MiB', '64.0 MiB')
+    """
+    k = _size_unit(limit)
+    for digits in (1, 2, 3):
+        a, b = _in_unit(size, k, digits), _in_unit(limit, k, digits)
+        if a != b or size == limit or k == 0:
+            return a, b
+    return f"{a} ({int(size):,} bytes)", f"{b} ({int(limit):,} bytes)"

@@ -9,6 +9,8 @@ import numpy as np
 import panel as pn
 import param
 
+from hipfrac_core.units import format_size
+
 from ..state import (
     MAX_RECORDING_BYTES,
     THESIS_FALL_DEFAULTS,
@@ -18,7 +20,9 @@ from ..state import (
     plain_words,
     refusal_text,
 )
+from ..words import oversize_text
 from ._common import NumberField, fmt, message_pane, table_html
+from .upload_guard import UploadGuard
 
 __all__ = ["FallView"]
 
@@ -79,6 +83,9 @@ class FallView(pn.viewable.Viewer):
         self.recording_file = w.FileInput(accept=".csv", name="Torque recording (CSV)", width=220,
                                           css_classes=["hipapp-recording-file"])
         self.recording_file.param.watch(lambda e: self._upload_recording(), "value")
+        # a file over the limit is refused in the browser, never sent
+        self.recording_guard = UploadGuard(target_class="hipapp-recording-file", limit=MAX_RECORDING_BYTES)
+        self.recording_guard.param.watch(self._recording_refused_in_browser, "refused")
         self.recording_clear = w.Button(name="Remove recording", width=200)
         self.recording_clear.on_click(lambda e: self.state.clear_fall_recording())
         self.recording_error = pn.pane.Alert("", alert_type="danger", visible=False, width=220,
@@ -110,6 +117,12 @@ class FallView(pn.viewable.Viewer):
         except Exception as exc:  # a bug in hipfrac: logged, and said to be one
             self._recording_failed(internal_error(exc, during="reading a fall recording"))
 
+    def _recording_refused_in_browser(self, event):
+        if event.new:
+            info = event.new
+            self._recording_failed(oversize_text(int(info.get("size", 0)), str(info.get("name") or "recording.csv"),
+                                                 "recording", MAX_RECORDING_BYTES))
+
     def _recording_failed(self, text):
         self.recording_error.object = html.escape(text)
         self.recording_error.visible = True
@@ -123,7 +136,7 @@ class FallView(pn.viewable.Viewer):
         if rec is None:
             txt = ("<small>For joint torques from a recording: an angle CSV (t_s, alpha/beta/gamma in _rad or _deg) "
                    "or a joint-marker CSV (t_s, ankle/knee/hip/head _x/_y/_z_m); "
-                   f"up to {MAX_RECORDING_BYTES // 2**20} MB.</small>")
+                   f"up to {format_size(MAX_RECORDING_BYTES)}.</small>")
         else:
             txt = (f"<small><b>{html.escape(rec.filename)}</b>: {rec.kind}, {rec.n_samples} samples, "
                    f"{rec.duration_s:.3f} s; {'in use' if used else 'not used (joint torques are not from a recording)'}.")
@@ -193,7 +206,7 @@ class FallView(pn.viewable.Viewer):
             pn.pane.Markdown("### Initial posture (thesis Section 4.2)"), *self.angles,
             pn.pane.Markdown("### Initial angular velocities"), *self.rates,
             pn.pane.Markdown("### Model"), self.kappa, self.torques,
-            self.recording_file, self.recording_error, self.recording_info, self.recording_clear,
+            self.recording_file, self.recording_guard, self.recording_error, self.recording_info, self.recording_clear,
             self.kc, self.stiffness, self.damping, self.defaults,
             width=240,
         )

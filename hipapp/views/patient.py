@@ -13,10 +13,14 @@ import html
 import panel as pn
 import param
 
+from hipfrac_core.units import format_size
+
 from ..history import history_of
 from ..state import IMAGE_KINDS, MAX_UPLOAD_BYTES, AppState, HipfracError, internal_error, refusal_text
+from ..words import oversize_text
 from ._common import NumberField, fmt, table_html
 from .checkbox import LabelledCheckbox
+from .upload_guard import UploadGuard
 
 __all__ = ["PatientView", "SAME_PATIENT_LABEL"]
 
@@ -49,6 +53,11 @@ class PatientView(pn.viewable.Viewer):
         self.files = {kind: w.FileInput(accept=_ACCEPT, css_classes=[f"hipapp-file-{kind}"]) for kind in IMAGE_KINDS}
         for kind, widget in self.files.items():
             widget.param.watch(lambda e, kind=kind: self._upload(kind), "value")
+        # a file over the limit is refused in the browser, never sent (it could be over the websocket's limit)
+        self.guards = {kind: UploadGuard(target_class=f"hipapp-file-{kind}", limit=MAX_UPLOAD_BYTES)
+                       for kind in IMAGE_KINDS}
+        for kind, guard in self.guards.items():
+            guard.param.watch(lambda e, kind=kind: self._refused_in_browser(kind, e.new), "refused")
         self.remove = {}
         for kind in IMAGE_KINDS:
             b = w.Button(name="Remove", button_type="light", width=90, css_classes=[f"hipapp-remove-{kind}"])
@@ -117,6 +126,11 @@ class PatientView(pn.viewable.Viewer):
         # cleared, so that opening the same file again is an event too (the list shows what is loaded)
         widget.clear()
 
+    def _refused_in_browser(self, kind, info):
+        if info:
+            self._fail(oversize_text(int(info.get("size", 0)), str(info.get("name") or "upload"), IMAGE_KINDS[kind],
+                                     MAX_UPLOAD_BYTES))
+
     def _remove(self, kind):
         self._guarded(lambda: self.state.remove_image(kind), f"removing the {kind} image")
 
@@ -183,7 +197,7 @@ class PatientView(pn.viewable.Viewer):
         self.visits.object = "".join(parts)
 
     def __panel__(self):
-        limit = f"Files up to {MAX_UPLOAD_BYTES / 2**20:.0f} MB: DICOM, PNG, TIFF, JPEG or NumPy .npy."
+        limit = f"Files up to {format_size(MAX_UPLOAD_BYTES)}: DICOM, PNG, TIFF, JPEG or NumPy .npy."
         listing = pn.Column(*[pn.Row(self.image_info[k], self.remove[k]) for k in IMAGE_KINDS],
                             sizing_mode="stretch_width")
         files = pn.Column(
@@ -192,8 +206,9 @@ class PatientView(pn.viewable.Viewer):
             pn.pane.Markdown(f"or open your own scans. {limit} Opening a scan starts a new patient "
                              "(the previous patient's scans and data are cleared) unless you tick:"),
             self.same_patient,
-            pn.Row(pn.Column("Open a hip scan", self.files["hip"]),
-                   pn.Column("Open a whole-body scan (optional)", self.files["whole_body"])),
+            pn.Row(pn.Column("Open a hip scan", self.files["hip"], self.guards["hip"]),
+                   pn.Column("Open a whole-body scan (optional)", self.files["whole_body"],
+                             self.guards["whole_body"])),
             self.error,
             listing,
             self.info,

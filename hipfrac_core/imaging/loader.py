@@ -61,6 +61,7 @@ from pathlib import Path
 import numpy as np
 
 from hipfrac_core.imaging.image import SPACING_RANGE_MM, DXAImage, ImageError, Provenance
+from hipfrac_core.units import format_size, format_sizes
 
 __all__ = ["load_image", "DEFAULT_MAX_BYTES", "MIN_SIDE_PX", "MAX_SIDE_PX", "MAX_PIXELS", "MAX_INFLATED_BYTES",
            "DICOM_MODALITIES"]
@@ -109,9 +110,8 @@ def _read_source(source, filename, max_bytes) -> tuple[bytes, str]:
 
 def _check_size(size: int, name: str, max_bytes: int | None) -> None:
     if max_bytes is not None and size > max_bytes:
-        raise ImageError(
-            f"{name} is {size / 1e6:.1f} MB, larger than the limit of {max_bytes / 1e6:.1f} MB (max_bytes)"
-        )
+        got, limit = format_sizes(size, max_bytes)
+        raise ImageError(f"{name} is {got}, larger than the limit of {limit} for an image file")
 
 
 def _sniff(data: bytes, name: str) -> str:
@@ -164,8 +164,8 @@ def _check_inflated_size(data: bytes, name: str) -> None:
                 total += len(d.decompress(d.unconsumed_tail, chunk))
             if total > MAX_INFLATED_BYTES:
                 raise ImageError(
-                    f"{name} is a deflated DICOM that inflates to more than {MAX_INFLATED_BYTES / 2**20:.0f} MB; "
-                    "expected a DXA image (at most a few tens of MB)")
+                    f"{name} is a deflated DICOM that inflates to more than {format_size(MAX_INFLATED_BYTES)}; "
+                    "expected a DXA image (at most a few tens of MiB)")
             pos += chunk
     except zlib.error:
         raise ImageError(f"{name}: the deflated DICOM data cannot be inflated (truncated or corrupt)") from None

@@ -120,7 +120,7 @@ def test_recording_in_the_body_stage_key(state):
         (b"t_s,alpha_deg,beta_deg,gamma_deg\n0,1,oops,3\n", r"could not read 'bad.csv' as a recording: recording file 'bad.csv': non-numeric value"),
         (b"t_s,alpha_deg,beta_deg,gamma_deg\n0,1,2,3\n0.1,1,2,3\n", r"a recording needs at least 6 samples, got 2"),
         (b"\xff\xfe\x00\x81binary", r"(it is not a text \(CSV\) file|is not UTF-8 text; expected a CSV file)"),
-        (bytes(MAX_RECORDING_BYTES + 1), r"is 8.0 MB; the limit is 8 MB"),
+        (bytes(MAX_RECORDING_BYTES + 1), r"is 8\.000 MiB \(8,388,609 bytes\); the limit is 8\.000 MiB \(8,388,608 bytes\)$"),
     ],
 )
 def test_malformed_recording_plain_words(state, data, match):

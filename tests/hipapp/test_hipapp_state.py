@@ -110,7 +110,7 @@ def test_uploads_size_checked_and_bad_files_explained():
     with pytest.raises(InputError, match=r"the Hip DXA file 'a.dcm' is empty"):
         s.load_upload("hip", b"", "a.dcm")
     big = bytes(MAX_UPLOAD_BYTES + 1)
-    with pytest.raises(InputError, match=r"is 64.0 MB; the limit is 64 MB"):
+    with pytest.raises(InputError, match=r"is 64\.000 MiB \(67,108,865 bytes\); the limit is 64\.000 MiB \(67,108,864 bytes\)$"):
         s.load_upload("hip", big, "big.dcm")
     with pytest.raises(InputError, match=r"could not read 'notes.png' as a Hip DXA scan") as exc:
         s.load_upload("hip", b"this is not an image at all" * 10, "notes.png")

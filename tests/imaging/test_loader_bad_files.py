@@ -175,8 +175,11 @@ def test_anisotropic_spacing_is_resampled_or_refused(good):
 
 def test_size_limit(good):
     data = dicom_bytes(good)
-    with pytest.raises(ImageError, match=r"larger than the limit of 0.0 MB \(max_bytes\)"):
+    with pytest.raises(ImageError, match=r"^big\.dcm is \d+ B, larger than the limit of 1000 B for an image file$"):
         load_image(data, filename="big.dcm", max_bytes=1000)
+    # binary units, the GUI's too (hipfrac_core.units.format_sizes); no Python parameter name
+    with pytest.raises(ImageError, match=r"big\.dcm is 64\.2 MiB, larger than the limit of 64\.0 MiB for an image file$"):
+        load_image(bytes(67_300_000), filename="big.dcm")
 
 
 def test_wrong_source_type():

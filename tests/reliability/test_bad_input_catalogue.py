@@ -181,17 +181,17 @@ def _cases() -> list[Case]:
              lambda d, i: ["hip", copy_input(i, "big_png", d)], **big, gui=True),
         Case(R, "segment deflated 15000x15000 16-bit DICOM",
              lambda d, i: ["segment", copy_input(i, "deflated16", d)],
-             r"deflated16\.dcm.*(inflates to more than 256 MB|15000 x 15000)"),
+             r"deflated16\.dcm.*(inflates to more than 256\.0 MiB|15000 x 15000)"),
         Case(R, "assess --whole-body deflated 16-bit DICOM",
              lambda d, i: ["assess", "--hip", copy_input(i, "hip", d), "--whole-body",
                            copy_input(i, "deflated16", d), *PERSON, "--out", "report"],
-             r"whole-body image.*deflated16\.dcm.*(256 MB|15000 x 15000)"),
+             r"whole-body image.*deflated16\.dcm.*(256\.0 MiB|15000 x 15000)"),
         Case(R, "body deflated 15000x15000 8-bit DICOM (under the inflate cap)",
              lambda d, i: ["body", copy_input(i, "deflated8", d), *PERSON],
              r"deflated8\.dcm is 15000 x 15000 pixels"),
         Case(R, "GUI upload whole-body deflated DICOM",
              lambda d, i: ["whole_body", copy_input(i, "deflated16", d)],
-             r"deflated16\.dcm.*(256 MB|15000 x 15000)", gui=True),
+             r"deflated16\.dcm.*(256\.0 MiB|15000 x 15000)", gui=True),
     ]
 
     # ---- resource limits: mesh size ---------------------------------------------------------
@@ -559,7 +559,8 @@ def _cases() -> list[Case]:
         Case(R, "--spacing-mm 12", seg("s.dcm", _small, "--spacing-mm", "12"),
              r"--spacing-mm = 12(\.0)? mm is implausible for DXA"),
         Case(R, "--spacing-mm 0", seg("s.dcm", _small, "--spacing-mm", "0"), r"--spacing-mm.*> 0.*'0'"),
-        Case(R, "file over 64 MiB (sparse)", huge, r"huge\.dcm is 67\.1 MB, larger than the limit of 67\.1 MB"),
+        Case(R, "file over 64 MiB (sparse)", huge, r"huge\.dcm is 64\.000 MiB \(67,108,865 bytes\), larger than the limit of 64\.000 MiB \(67,108,864 bytes\) for an "
+             r"image file"),
     ]
     return C
 

@@ -43,7 +43,7 @@ WORST = {
         lambda d, i: ["assess", "--hip", copy_input(i, "big_png", d), "--hip-spacing-mm", "0.5", *PERSON,
                       "--out", "report"], r"hip image.*big\.png.*(24 million|6000)"),
     "segment 15000x15000 deflated DICOM, 16-bit (inflates to 450 MB)": (
-        lambda d, i: ["segment", copy_input(i, "deflated16", d)], r"deflated16\.dcm.*(256 MB|15000 x 15000)"),
+        lambda d, i: ["segment", copy_input(i, "deflated16", d)], r"deflated16\.dcm.*(256\.0 MiB|15000 x 15000)"),
     "body 15000x15000 deflated DICOM, 8-bit (225 MB, under the inflate cap)": (
         lambda d, i: ["body", copy_input(i, "deflated8", d), *PERSON], r"deflated8\.dcm is 15000 x 15000 pixels"),
     "fe --max-area 0.001": (

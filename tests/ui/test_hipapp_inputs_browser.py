@@ -118,3 +118,60 @@ def test_clicking_include_identifiers_words_ticks_it_and_the_report_has_them(pag
     assert rep["report"]["include_identifiers"] is True, rep["report"]  # the model's value is on
     assert "DEMO-0001" in path.read_text()  # ... and the report has the demo DICOM's Patient ID
     _offline(page)
+
+
+def _sized_file(path, n_bytes):
+    """A file of ``n_bytes`` (sparse: no disk is used for its zeros); the caller removes it."""
+    with open(path, "wb") as f:
+        f.truncate(n_bytes)
+    return path
+
+
+def _error_after(page, selector, since=""):
+    deadline = time.time() + 30
+    while time.time() < deadline:
+        loc = page.locator(selector).first
+        if loc.is_visible():
+            txt = text_of(page, selector)
+            if txt.strip() and txt != since:
+                return txt
+        time.sleep(0.2)
+    raise AssertionError(f"no visible message in {selector}")
+
+
+_SIZES = re.compile(r"is (\d+\.\d+) MiB; the limit is (\d+\.\d+) MiB")
+
+
+def test_an_upload_over_the_limit_or_the_websockets_says_so_and_the_page_lives_on(page, artifacts, tmp_path):
+    from hipfrac_core.demo import demo_dir
+
+    wait_demo(page)
+    hip = page.locator(".hipapp-file-hip input[type=file]").first
+    seen = ""
+    # just over the 64 MiB limit, and over the websocket's message limit (base64: 4/3 of the file)
+    for n_bytes, shown in ((64 * 2**20 + 100 * 2**10, "64.1"), (100 * 2**20, "100.0")):
+        path = _sized_file(tmp_path / f"big{n_bytes}.dcm", n_bytes)
+        try:
+            hip.set_input_files(str(path))
+            seen = _error_after(page, ".hipapp-error", since=seen)
+        finally:
+            path.unlink()
+        m = _SIZES.search(seen)
+        assert m and m.groups() == (shown, "64.0"), seen
+        assert f"big{n_bytes}.dcm" in seen and "Hip DXA" in seen
+    # the connection lives on: the demo is still loaded, and a real file is read
+    assert "Source: demo" in text_of(page, ".hipapp-patient-info")
+    hip.set_input_files(str(demo_dir() / "hip.dcm"))
+    page.wait_for_selector("text=Source: upload", timeout=60_000)
+    page.screenshot(path=str(artifacts / "1_patient_upload_too_large.png"))
+    # a recording over its 8 MiB limit, in the same unit
+    tab(page, "3 Fall")
+    path = _sized_file(tmp_path / "big.csv", 9 * 2**20)
+    try:
+        page.locator(".hipapp-recording-file input[type=file]").first.set_input_files(str(path))
+        txt = _error_after(page, ".hipapp-recording-error")
+    finally:
+        path.unlink()
+    m = _SIZES.search(txt)
+    assert m and m.groups() == ("9.0", "8.0"), txt
+    _offline(page)
