@@ -74,7 +74,7 @@ def test_every_patient_fails_with_statistics_on(tmp_path, capsys):
     assert no_stats == ["hipfrac: no statistics could be computed: no patient has a result (2 of 2 failed)"]
     assert obj["no_statistics"] == no_stats[0][len("hipfrac: "):]
     assert [ln for ln in lines if ln.startswith("patient ")] == [
-        f"patient P{i}: failed: ImageError: <hip image> is not an image hipfrac can read: expected DICOM, PNG, "
+        f"patient P{i}: failed: <hip image> is not an image hipfrac can read: expected DICOM, PNG, "
         "TIFF, JPEG or .npy" for i in (1, 2)]
     assert len(pd.read_csv(out / "results.csv")) == 2
     assert sorted(p.name for p in (out / "statistics").iterdir()) == ["statistics.txt"]
@@ -206,7 +206,7 @@ def test_exit_codes_and_no_paths_unless_asked(tmp_path, capsys):
         obj = json.loads(stdout)
         assert rc == 3 and obj["ok"] is False and obj["n_failed"] == 1 and obj["n_ok"] == 1
         failure = [ln for ln in lines if ln.startswith("patient GONE")]
-        assert failure == ["patient GONE: failed: ImageError: hip image '<hip image>' (manifest column "
+        assert failure == ["patient GONE: failed: hip image '<hip image>' (manifest column "
                            "'hip') does not exist or is not a file; expected a DXA image file"]
         df = pd.read_csv(out / "results.csv").set_index("patient_id")
         stored = [(out / "results.csv").read_text()] + [p.read_text() for p in (out / "patients").glob("*.json")]
