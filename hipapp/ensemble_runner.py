@@ -208,7 +208,8 @@ class EnsembleRunner:
         """Forget the queued job and the current case (the session has ended); a running job's result is dropped."""
         with self._cond:
             self._job = None
-            self._current = None
+            self._current = None  # a running job's status is then dropped by _publish
+            self._listeners.clear()  # nor is anything posted to the session's destroyed document
             self._cond.notify_all()
 
     def compute_now(self, case, n: int) -> EnsembleStatus:
