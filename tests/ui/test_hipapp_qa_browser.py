@@ -93,19 +93,37 @@ def wait_handle_at(page, x, y, timeout=30.0):
     raise AssertionError(f"the head-centre handle did not move to ({x}, {y}): {pos}")
 
 
-def drag_head_centre(page, dx_px=14, dy_px=10):
+def drag_head_centre(page, dx_px=14, dy_px=10, timeout=60.0):
+    """Drag the head centre by (dx_px, dy_px) screen px; wait until the boxes and the corrections list show it.
+
+    Returns the head circle the boxes show (two decimals; the corrections list has one).
+    """
     hx, hy, hr = head_inputs(page)
     wait_handle_at(page, hx, hy)
     sx, sy, px_per_unit = page.evaluate(_TO_SCREEN, ["hip-contour", hx, hy])
     mouse_drag(page, sx, sy, dx_px, dy_px)
-    m = wait_text(page, ".hipapp-corrections", r"Head circle \(x, y, r px\): \(([-0-9.]+), ([-0-9.]+), ([-0-9.]+)\)")
-    nx, ny, nr = map(float, m.groups())
-    assert nx - hx == pytest.approx(dx_px / px_per_unit, abs=1.5)
-    assert ny - hy == pytest.approx(dy_px / px_per_unit, abs=1.5)
+    deadline = time.time() + timeout
+    shown = head_inputs(page)
+    while abs(shown[0] - hx) < 0.5 and abs(shown[1] - hy) < 0.5 and time.time() < deadline:
+        time.sleep(0.2)
+        shown = head_inputs(page)
+    while time.time() < deadline:  # the three boxes change one by one: read until they hold still
+        time.sleep(0.3)
+        again, shown = shown, head_inputs(page)
+        if again == shown:
+            break
+    nx, ny, nr = shown
+    assert nx - hx == pytest.approx(dx_px / px_per_unit, abs=1.5), (shown, (hx, hy, hr))
+    assert ny - hy == pytest.approx(dy_px / px_per_unit, abs=1.5), (shown, (hx, hy, hr))
     assert nr == pytest.approx(hr, abs=0.01)
-    shown = head_inputs(page)  # the boxes have two decimals, the corrections list one
-    assert shown == pytest.approx((nx, ny, nr), abs=0.051)
-    return shown
+    while True:  # the corrections list (one decimal) names the dragged circle
+        m = re.search(r"Head circle \(x, y, r px\): \(([-0-9.]+), ([-0-9.]+), ([-0-9.]+)\)",
+                      text_of(page, ".hipapp-corrections"))
+        listed = tuple(map(float, m.groups())) if m else None
+        if listed is not None and listed == pytest.approx(shown, abs=0.051):
+            return shown
+        assert time.time() < deadline, (listed, shown)
+        time.sleep(0.2)
 
 
 def reject_by_keyboard(page, reason):
