@@ -7,7 +7,7 @@ import panel as pn
 
 from ..state import COMPUTING, INTERNAL_ERROR
 
-__all__ = ["message_pane", "fmt", "table_html", "NumberField", "later", "session_doc", "from_thread"]
+__all__ = ["message_pane", "fmt", "table_html", "NumberField", "later", "session_doc", "from_thread", "drawn_lines"]
 
 
 def message_pane(text: str | None, *, kind: str | None = None) -> pn.pane.Alert:
@@ -40,6 +40,20 @@ def table_html(rows, *, header=None, css_class="hipapp-table") -> str:
         out.append(f"<tr>{cells}</tr>")
     out.append("</table>")
     return "".join(out)
+
+
+def drawn_lines(paths) -> list:
+    """The lines of an ``hv.Path`` that have points: ``[]`` (no line at all) rather than an empty line.
+
+    BokehJS's WebGL renderer (HoloViews' default) sizes a dashed or dotted
+    MultiLine's buffer as points minus lines: one empty line makes that -1,
+    and the page throws "Invalid typed array length: -1" on every redraw.
+
+    >>> import numpy as np
+    >>> [len(p) for p in drawn_lines([np.zeros((0, 2)), np.ones((3, 2)), []])]
+    [3]
+    """
+    return [p for p in paths if len(p)]
 
 
 def later(owner, flag: str, fn) -> None:

@@ -22,7 +22,8 @@ from hipfrac_core.femur.pipeline import default_neck_region
 from hipfrac_core.pipeline import neck_abmd
 
 from ..state import AppState, HipfracError, internal_error, plain_words, refusal_text
-from ._common import fmt, later, message_pane, table_html
+from ._common import drawn_lines, fmt, later, message_pane, table_html
+from .handles import DragHandles
 from .stress import CASE_SHORT, heatmap_overlay
 
 __all__ = ["ContourView", "image_element", "circle_path"]
@@ -112,8 +113,10 @@ class ContourView(pn.viewable.Viewer):
         self._scheduled = False
         # Pipes, sent to only when their data changed, so each layer re-draws
         # only when it must (and DXAImage objects are never compared by value).
-        self._centre_pipe = hv.streams.Pipe(data=None)
-        self._lm_pipe = hv.streams.Pipe(data=None)
+        # The drag handles (head centre and neck region ends; whole-body landmarks): each a
+        # DragHandles, the one way new positions reach their plot (see hipapp.views.handles).
+        self.centre_handles = DragHandles(self._centre, on_drag=self._on_centre_drag, num_objects=1)
+        self.landmark_handles = DragHandles(self._landmarks, on_drag=self._on_landmark_drag)
         self._shown_img = self._shown_wb = self._shown_centre = self._shown_lm = None
         self._img_pipe = hv.streams.Pipe(data=None)
         self._wb_pipe = hv.streams.Pipe(data=None)
@@ -121,9 +124,6 @@ class ContourView(pn.viewable.Viewer):
         self._pipe = hv.streams.Pipe(data=None)
         self._shown = None
         self.overlay_dmap = hv.DynamicMap(self._overlay, streams=[self._pipe])
-        self.centre_dmap = hv.DynamicMap(self._centre, streams=[self._centre_pipe])
-        self.centre_draw = hv.streams.PointDraw(source=self.centre_dmap, num_objects=1, add=False, drag=True)
-        self.centre_draw.add_subscriber(self._on_centre_drag)
         self.x_in = pn.widgets.FloatInput(name="Head centre x (px)", step=0.5, width=118, css_classes=["hipapp-hx"])
         self.y_in = pn.widgets.FloatInput(name="Head centre y (px)", step=0.5, width=118, css_classes=["hipapp-hy"])
         self.r_in = pn.widgets.FloatInput(name="Head radius (px)", step=0.5, width=118, css_classes=["hipapp-radius"])
@@ -144,10 +144,7 @@ class ContourView(pn.viewable.Viewer):
             hv.DynamicMap(lambda data: heatmap_overlay(data, frame_width=300, name=HEATMAP_PREVIEW, edges=False, annotate=False), streams=[self._fe_pipe]),
             linked_axes=False, css_classes=["hipapp-contour-heatmap"])
         # whole-body landmarks
-        self.landmark_dmap = hv.DynamicMap(self._landmarks, streams=[self._lm_pipe])
-        self.landmark_draw = hv.streams.PointDraw(source=self.landmark_dmap, add=False, drag=True)
-        self.landmark_labels = hv.DynamicMap(self._landmark_labels, streams=[self._lm_pipe])
-        self.landmark_draw.add_subscriber(self._on_landmark_drag)
+        self.landmark_labels = hv.DynamicMap(self._landmark_labels, streams=[self.landmark_handles.pipe])
         self._landmark_names: list[str] = []
         self.reset_landmarks = pn.widgets.Button(name="Reset landmarks")
         self.reset_landmarks.on_click(lambda e: self.state.reset_corrections("landmarks"))
@@ -179,7 +176,7 @@ class ContourView(pn.viewable.Viewer):
 
     def _compose(self, img=None):
         """The hip plot, built once (its layers, the image included, update in place)."""
-        return hv.DynamicMap(self._image, streams=[self._img_pipe]) * self.overlay_dmap * self.centre_dmap
+        return hv.DynamicMap(self._image, streams=[self._img_pipe]) * self.overlay_dmap * self.centre_handles.dmap
 
     def _wb_image(self, data=None):
         px = data.pixels if data is not None else np.zeros((8, 8))
@@ -190,7 +187,7 @@ class ContourView(pn.viewable.Viewer):
             hooks=[_name_hook(WB_PLOT_NAME)])
 
     def _compose_wb(self, img=None):
-        return (hv.DynamicMap(self._wb_image, streams=[self._wb_pipe]) * self.landmark_dmap
+        return (hv.DynamicMap(self._wb_image, streams=[self._wb_pipe]) * self.landmark_handles.dmap
                 * self.landmark_labels)
 
     def _overlay(self, data=None):
@@ -225,7 +222,7 @@ class ContourView(pn.viewable.Viewer):
             add("head circle", circle_path(*hc))
         layers = []
         for kind, colour in LINE_COLOURS.items():
-            paths = groups[kind] or [np.zeros((0, 2))]
+            paths = drawn_lines(groups[kind])  # no line rather than an empty one (see drawn_lines)
             dash = "dashed" if kind.endswith("axis") else "solid"
             width = 1.2 if kind == "ROIs" else 2
             layers.append(hv.Path(paths, kdims=["x", "y"], label=kind).opts(color=colour, line_width=width, line_dash=dash))
@@ -309,10 +306,12 @@ class ContourView(pn.viewable.Viewer):
         ``debounce_ms``) re-runs the femur level, so events never queue up
         behind slow recomputations.
         """
-        if not data or not data.get("x"):
+        # the stream sends lists or numpy arrays: never test those for truth
+        xs, ys = [float(v) for v in _values((data or {}).get("x"))], [float(v) for v in _values((data or {}).get("y"))]
+        if not xs:
             return
-        xs, ys = [float(v) for v in data["x"]], [float(v) for v in data["y"]]
-        roles = list(data.get("role") or ["head centre"] + [f"neck region {k}" for k in (1, 2)])[: len(xs)]
+        roles = [str(r) for r in _values(data.get("role"))] or ["head centre", "neck region 1", "neck region 2"]
+        roles = roles[: len(xs)]
         shown = self._shown_centre or ((None, None), None)
         centre, neck = shown
         if os.environ.get("HIPAPP_TIMING"):
@@ -460,14 +459,14 @@ class ContourView(pn.viewable.Viewer):
         handles = (centre, self._neck_handles())
         if handles != self._shown_centre:
             self._shown_centre = handles
-            self._centre_pipe.send(handles)
+            self.centre_handles.send(handles)
         if s.whole_body_image is not self._shown_wb:
             self._shown_wb = s.whole_body_image
             self._wb_pipe.send(s.whole_body_image)
         lm = self._current_landmarks()
         if lm != self._shown_lm:
             self._shown_lm = lm
-            self._lm_pipe.send(lm)
+            self.landmark_handles.send(lm)
         later(self, "_preview_scheduled", self._update_preview)
 
     def _update_preview(self):

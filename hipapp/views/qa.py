@@ -21,11 +21,9 @@ import html
 
 import panel as pn
 import param
-from holoviews.plotting.bokeh.callbacks import Callback as HvCallback
-from holoviews.plotting.bokeh.callbacks import PointDrawCallback
 
 from ..qa_state import DEFAULT_REASON, STATUS_FILTERS, STATUS_WORDS, ReviewSession, flag_words, utc_words
-from ._common import later, session_doc
+from ._common import later
 from .contour import ContourView
 
 __all__ = ["QAView", "KeyShortcuts", "QUEUE_ROWS"]
@@ -159,7 +157,6 @@ class QAView(pn.viewable.Viewer):
         self.keys = KeyShortcuts(width=0, height=0, margin=0)
         self.keys.param.watch(self._on_key, "command")
         self.contour = ContourView(state=s.state)
-        self.contour._centre_pipe.add_subscriber(self._after_handles_sent, precedence=1)
         s.param.watch(lambda *e: self._refresh(), ["revision"])
         self._refresh()
 
@@ -180,29 +177,6 @@ class QAView(pn.viewable.Viewer):
         action, _, rest = (event.new or "").partition("|")
         _, _, reason = rest.partition("|")
         self.do(action, reason if action in ("reject", "open") else None)
-
-    # -- the head-centre drag on the next scans -------------------------------------------
-    # Work-around (HoloViews 1.23): the Contour plot's drag handles carry a value column ("role")
-    # that HoloViews drops from the Bokeh data when new handles are sent (the next scan's).  On the
-    # next drag its PointDraw callback adds the column back outside the document lock, Bokeh refuses
-    # that and the drag is lost.  So after each new set of handles the column is put back here, in
-    # a locked tick.  (The single-patient app rarely sends new handles before a drag; the fix
-    # belongs in ContourView -- see the report of issue 14.)
-    def _after_handles_sent(self, **_):
-        doc = session_doc()
-        if doc is not None:
-            doc.add_next_tick_callback(self._restore_handle_columns)
-
-    def _restore_handle_columns(self):
-        for cb in list(HvCallback._callbacks.values()):
-            if isinstance(cb, PointDrawCallback) and self.contour.centre_draw in cb.streams:
-                source, frame = cb.plot.handles.get("source"), cb.plot.current_frame
-                if source is None or frame is None:
-                    continue
-                for d in frame.vdims:  # as a list, as the browser sends it back
-                    values = [str(v) for v in frame.dimension_values(d)]
-                    if d.name not in source.data and len(values) == len(source.data.get("x", ())):
-                        source.data[d.name] = values
 
     # -- display ------------------------------------------------------------------------
     def _flag_options(self) -> dict[str, str]:

@@ -13,7 +13,7 @@ from hipfrac_core.femur.heatmap import color_limits, load_symbols  # one rule fo
 from hipfrac_core.report.fall_conditions import FALL_CONDITIONS_TITLE, fall_heading
 
 from ..state import AppState, HipfracError, plain_words, refusal_text
-from ._common import fmt, later, message_pane, table_html
+from ._common import drawn_lines, fmt, later, message_pane, table_html
 from .ensemble import EnsembleView
 
 __all__ = ["StressView", "heatmap_overlay", "heatmap_element", "color_limits", "load_symbols", "mesh_edges_element", "element_von_mises_pa"]
@@ -83,7 +83,7 @@ def heatmap_overlay(fe, *, frame_width=460, name=HEATMAP_NAME, edges=True, annot
     show_edges = edges
     title = "von Mises stress" if fe is None else (
         f"von Mises stress, {CASE_SHORT.get(fe.case, fe.case)}, {_ELEMENT_WORDS.get(fe.element, fe.element)}")
-    empty_path = hv.Path([np.zeros((0, 2))], kdims=["x", "y"])
+    empty_path = hv.Path([], kdims=["x", "y"])  # no line rather than an empty one (see drawn_lines)
     labels = {"x": [], "y": [], "text": []}
     load_labels = {"x": [], "y": [], "text": []}
     arrows, supports, max_pt = [], [], {"x": [], "y": []}
@@ -109,7 +109,7 @@ def heatmap_overlay(fe, *, frame_width=460, name=HEATMAP_NAME, edges=True, annot
                 labels["x"].append(float(c[0]))
                 labels["y"].append(float(c[1]))
                 labels["text"].append(ROI_WORDS[roi])
-        outlines = hv.Path([np.vstack(polys)] if polys else [np.zeros((0, 2))], kdims=["x", "y"])
+        outlines = hv.Path(drawn_lines([np.vstack(polys)] if polys else []), kdims=["x", "y"])
         if annotate:
             for kind, words, tail, head, pts in load_symbols(fe):
                 if kind == "force":
@@ -156,11 +156,11 @@ def heatmap_overlay(fe, *, frame_width=460, name=HEATMAP_NAME, edges=True, annot
             hv.Labels(labels, kdims=["x", "y"], vdims=["text"]).opts(
                 text_color="black", text_font_size="10pt", text_font_style="bold", background_fill_color="white",
                 background_fill_alpha=0.75, border_radius=3),
-            hv.Path(arrows or [np.zeros((0, 2))], kdims=["x", "y"]).opts(color="black", line_width=3),
+            hv.Path(drawn_lines(arrows), kdims=["x", "y"]).opts(color="black", line_width=3),
             hv.Points({"x": [a[1][0] for a in arrows], "y": [a[1][1] for a in arrows],
                        "angle": [_arrow_angle(a) for a in arrows]}, kdims=["x", "y"], vdims=["angle"]).opts(
                 marker="triangle", angle="angle", size=16, color="black"),
-            hv.Path(supports or [np.zeros((0, 2))], kdims=["x", "y"]).opts(color="#444", line_width=6,
+            hv.Path(drawn_lines(supports), kdims=["x", "y"]).opts(color="#444", line_width=6,
                                                                            line_dash="dotted"),
             hv.Labels(load_labels, kdims=["x", "y"], vdims=["text"]).opts(
                 text_color="black", text_font_size="9pt", text_align="center", yoffset=-4),

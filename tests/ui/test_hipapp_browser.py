@@ -7,6 +7,7 @@ Screenshots go to tests/ui/artifacts/ for a person to look at.
 from __future__ import annotations
 
 import io
+import os
 import re
 import time
 
@@ -231,3 +232,35 @@ def test_same_patient_upload_keeps_the_whole_body_scan(page, artifacts):
     assert "uploaded file hip.dcm" in text_of(page, ".hipapp-image-hip")
     assert "de Leva" in text_of(page, ".hipapp-patient-info")
     page.screenshot(path=str(artifacts / "1_patient_same_patient.png"))
+
+
+def test_drag_right_after_the_page_loads_is_recorded(page, app_server, artifacts):
+    """Issue 20: the Contour step opened at once (its plot built before the demo patient has loaded, with a
+    placeholder handle) and the head centre dragged as soon as it shows: the drag is a correction, and
+    neither the page nor the server (a Bokeh document changed outside its lock) reports an error."""
+    from test_hipapp_qa_browser import drag_head_centre
+
+    log_start = _log_size(app_server)
+    tab(page, "2 Contour")
+    page.wait_for_selector(".hipapp-step-contour >> text=✓", timeout=90_000)
+    page.wait_for_selector(".hipapp-contour-summary >> text=Neck-shaft angle", timeout=90_000)
+    hc = drag_head_centre(page, 20, 14)
+    hc2 = drag_head_centre(page, -10, 8)  # and the next one
+    assert hc2 != pytest.approx(hc, abs=0.5)
+    page.screenshot(path=str(artifacts / "2_contour_first_drag.png"))
+    assert page.app_errors == [], page.app_errors
+    log = _log_since(app_server, log_start)
+    # no drag failed on the server: Bokeh's lock error, or any error in HoloViews' stream callback
+    assert "_pending_writes" not in log and "process_on_change" not in log, log[-5000:]
+
+
+def _log_size(server) -> int:
+    server.log.flush()
+    return os.path.getsize(server.log.name)
+
+
+def _log_since(server, start: int) -> str:
+    server.log.flush()
+    with open(server.log.name) as f:
+        f.seek(start)
+        return f.read()

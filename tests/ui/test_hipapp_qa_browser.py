@@ -32,7 +32,6 @@ from hipfrac_core.store import Store
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
 REPO = Path(__file__).resolve().parents[2]
-WEBGL_DRAG_ERROR = "Invalid typed array length: -1"
 DOC_SHOT = REPO / "docs" / "img" / "hipapp_qa_queue.png"
 
 # JS: the head-centre handle (x, y) the plot with the given name shows now.
@@ -214,9 +213,7 @@ def test_review_three_scans_with_the_keyboard(page, cohort, artifacts):
     assert page.external_requests == []  # offline in every interaction
     unknown = [e for e in page.console_errors if "isn't known" in e or "reference" in e.lower()]
     assert not unknown, unknown
-    # BokehJS's WebGL line renderer throws this while the Contour plot redraws after a head-circle drag; the
-    # single-patient app's drag does too (a ContourView matter, reported with issue 14), nothing else may
-    assert [e for e in page.app_errors if e != WEBGL_DRAG_ERROR] == []
+    assert page.app_errors == [], page.app_errors  # no error thrown in the page (issue 20: none is excused)
 
     # the cohort run uses the decisions: patient 2 with the correction, patient 3 not assessed
     out = cohort / "out"

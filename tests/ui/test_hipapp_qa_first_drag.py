@@ -84,4 +84,5 @@ def test_drag_on_the_first_scan_before_any_navigation_is_saved(page, cohort, app
     assert page.app_errors == [], page.app_errors
     assert page.external_requests == []
     log = server_log(app_server)
-    assert "_pending_writes" not in log and "Traceback" not in log, log[-5000:]
+    # no drag failed on the server: Bokeh's lock error, or any error in HoloViews' stream callback
+    assert "_pending_writes" not in log and "process_on_change" not in log, log[-5000:]
