@@ -146,6 +146,8 @@ def page(browser, app_server):
     pg.console_errors = console_errors
     yield pg
     ctx.close()
+    # every browser test fails on an error thrown in the page, whether or not it looks (issue 20)
+    assert errors == [], f"errors thrown in the page: {errors}"
 
 
 @pytest.fixture(scope="session")
