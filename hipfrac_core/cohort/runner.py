@@ -421,14 +421,14 @@ def _identify(row: ManifestRow, identity: Callable[[ManifestRow], Any]) -> CaseI
 
 
 def _plan_row(row: ManifestRow, out: Path, identity: Callable[[ManifestRow], Any], skip_status: set[str],
-              stored_manifest: dict, store=None) -> _Plan:
+              stored: Callable[[Any], Any], store=None) -> _Plan:
     prev = _read_previous(patient_json_path(out, row.patient_id))
     try:
         found = _identify(row, identity)
     except _REFUSALS as e:
         # The same unreadable inputs as last time (same row, still failing): keep that failure, as for any failure.
         if ("error" in skip_status and prev is not None and prev.get("status") == "error"
-                and prev.get("case_hash") is None and prev.get("manifest") == stored_manifest):
+                and prev.get("case_hash") is None and prev.get("manifest") == stored(row.to_dict())):
             return _Plan(row, "skip")
         return _Plan(row, "refuse", error=e)
     decision: reviews.ReviewDecision | None = None
@@ -450,7 +450,8 @@ def _plan_row(row: ManifestRow, out: Path, identity: Callable[[ManifestRow], Any
     if prev.get("case_hash") == case.hash:
         return plan("skip" if prev.get("status") in skip_status else action)
     if prev.get("case_inputs"):
-        reason = reviews.explain_row_difference(prev["case_inputs"], case.inputs)
+        # the earlier inputs were stored with their image paths replaced (``stored``): compare like with like
+        reason = reviews.explain_row_difference(prev["case_inputs"], stored(case.inputs))
     elif prev.get("status") == "error" and "case_hash" in prev:
         reason = "its inputs could not be read last time"
     else:
@@ -578,7 +579,7 @@ def _run(rows: list[ManifestRow], out: Path, func: Callable[..., dict],
     skip_status = {"ok", "rejected"} if cfg.retry_failed else {"ok", "error", "rejected"}
     token = uuid.uuid4().hex[:12]
     t0 = time.perf_counter()  # the client's hashing is part of the run's cost, so it is inside the timing
-    plans = [_plan_row(r, out, identity, skip_status, fixers[r.patient_id](r.to_dict()), store) for r in rows]
+    plans = [_plan_row(r, out, identity, skip_status, fixers[r.patient_id], store) for r in rows]
     todo = [p for p in plans if p.action == "run"]
     refused = [p for p in plans if p.action == "refuse"]
     rejected = [p for p in plans if p.action == "reject"]

@@ -484,7 +484,7 @@ def test_leftovers_of_a_crash_are_removed_and_never_read_as_a_report(b_assessmen
 
 def test_a_failed_write_names_the_folder_asked_for_not_the_staging_folder(b_assessment, tmp_path, monkeypatch):
     """A full disk while staging names ``out``; the hidden staging name never reaches the user (issue 20)."""
-    def full(staging, name, data):
+    def full(staging, name, data, *_):
         raise OSError(errno.ENOSPC, "No space left on device", str(Path(staging) / name))
 
     monkeypatch.setattr(publish, "_write_staged", full)
