@@ -27,7 +27,7 @@ from sqlalchemy.exc import SQLAlchemyError
 
 from hipfrac_core.errors import HipfracError, InputError
 
-from .offline import serve_locally
+from .offline import in_notebook, inline_notebook, serve_locally
 from .qa_state import ReviewSession, store_label
 from .sessions import (
     CHECK_UNUSED_SESSIONS_MS,
@@ -57,10 +57,13 @@ _ext_loaded = False
 def _ensure_extension():
     global _ext_loaded
     if not _ext_loaded:
+        nb = in_notebook()
+        if nb:
+            inline_notebook()  # Jupyter: every JS and CSS resource in the output, none from a CDN (issue 20)
         pn.extension(sizing_mode="stretch_width", notifications=False)
         import holoviews as hv
 
-        hv.extension("bokeh", logo=False)
+        hv.extension("bokeh", logo=False, **({"inline": True} if nb else {}))
         _ext_loaded = True
 
 
