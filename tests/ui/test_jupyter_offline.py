@@ -20,13 +20,13 @@ extension manager's PyPI listing) are switched off on its command line; the
 page check would see the front end's, and the server's are never started.
 
 The classic-notebook interface (Notebook 7, when ``notebook`` is installed)
-gets the same page check on the same server, rendering only.
+gets the same page check on the same server: it renders and every tab is
+built, without the demo patient (the JupyterLab test computes it).
 """
 from __future__ import annotations
 
 import json
 import os
-import re
 import subprocess
 import sys
 import time
@@ -35,7 +35,6 @@ from pathlib import Path
 from urllib.parse import urlparse
 
 import pytest
-
 from conftest import REPO, free_port
 from test_hipapp_browser import _TO_SCREEN, fri_values, mouse_drag
 
@@ -165,6 +164,8 @@ def offline_page(browser):
     pg = ctx.new_page()
     pg.set_default_timeout(60_000)
     pg.on("request", lambda req: requests.append(req.url))
+    pg.websockets = []
+    pg.on("websocket", lambda ws: (pg.websockets.append(ws.url), requests.append(ws.url)))
     pg.on("pageerror", lambda exc: errors.append(str(exc)))
     pg.external, pg.requests, pg.errors = external, requests, errors
     yield pg
@@ -205,6 +206,15 @@ def _open_and_run(page, url: str):
     page.evaluate("() => window.jupyterapp.commands.execute('notebook:run-all-cells')")
 
 
+# JS: the head-centre handle's x in the browser's copy of the plot data (the first PointDraw renderer's)
+_HANDLE_X = """() => {
+  for (const doc of Bokeh.documents)
+    for (const m of doc.all_models)
+      if (m.type === 'PointDrawTool' && m.renderers.length) return m.renderers[0].data_source.data.x[0];
+  return null;
+}"""
+
+
 def _tab(page, title):
     page.locator(".bk-tab", has_text=title).first.click()
     time.sleep(0.5)
@@ -238,6 +248,11 @@ def test_hipapp_in_jupyterlab_renders_drags_and_stays_offline(jupyter, offline_p
             time.sleep(0.5)
             sx, sy, _ = page.evaluate(_TO_SCREEN, ["hip-contour", hx, hy])
         mouse_drag(page, sx, sy, 30, 20)
+        if page.evaluate(_HANDLE_X) == pytest.approx(hx, abs=1e-6):
+            # JupyterLab takes the first press on an output's canvas for itself (BokehJS never sees that
+            # gesture: the handle has not moved in the browser); a person drags again, so does the test
+            time.sleep(0.5)
+            mouse_drag(page, sx, sy, 30, 20)
         page.wait_for_selector(".hipapp-corrections >> text=Head circle", timeout=30_000)
         deadline = time.time() + 30
         while time.time() < deadline and fri_values(page, ".hipapp-contour-fri") == fri0:
@@ -252,22 +267,25 @@ def test_hipapp_in_jupyterlab_renders_drags_and_stays_offline(jupyter, offline_p
         page.screenshot(path=str(artifacts / "jupyterlab_hipapp.png"))
     assert _external(page) == [], f"requests left loopback: {_external(page)}"
     assert page.errors == [], f"errors thrown in the page: {page.errors}"
-    assert any("/api/kernels/" in u for u in page.requests)  # the kernel's websocket went to the server
+    assert any("/api/kernels/" in u for u in page.websockets), page.websockets  # the kernel's, on loopback
 
 
 @pytest.mark.skipif(not _have("notebook"), reason="the notebook package (Notebook 7) is not installed")
 def test_hipapp_in_the_classic_notebook_interface_renders_offline(jupyter, offline_page, artifacts):
+    """Notebook 7's interface (``/notebooks/...``) on the same server: renders, builds every tab, stays offline.
+
+    Without the demo patient (its assessment is the JupyterLab test's): this is about the page's resources.
+    """
     page = offline_page
-    nb = jupyter.write_notebook("hipapp_nb.ipynb", "import hipapp\nhipapp.App()")
+    nb = jupyter.write_notebook("hipapp_nb.ipynb", "import hipapp\nhipapp.App(demo=False)")
     _open_and_run(page, f"{jupyter.url}/notebooks/{nb}?token={jupyter.token}")
     try:
         for title in TABS:
             page.locator(".bk-tab", has_text=title).first.wait_for(state="visible", timeout=90_000)
-        _wait_demo(page)
-        _tab(page, "2 Contour")
-        page.wait_for_selector(".hipapp-contour-fri >> text=neck", timeout=60_000)
-        assert re.search(r"neck\s+[0-9.]+", page.locator(".hipapp-contour-fri").first.inner_text())
-        _tab(page, "5 Stress")
+        page.wait_for_selector(".hipapp-header >> text=hipfrac", timeout=60_000)
+        for title in TABS[1:] + TABS[:1]:  # each tab's components are built when it is first shown
+            _tab(page, title)
+        _wait_kernel_idle(page)
         time.sleep(1.0)
     finally:
         page.screenshot(path=str(artifacts / "notebook7_hipapp.png"))
