@@ -166,7 +166,8 @@ def offline_page(browser):
     pg.on("request", lambda req: requests.append(req.url))
     pg.websockets = []
     pg.on("websocket", lambda ws: (pg.websockets.append(ws.url), requests.append(ws.url)))
-    pg.on("pageerror", lambda exc: errors.append(str(exc)))
+    pg.stacks = []
+    pg.on("pageerror", lambda exc: (errors.append(str(exc)), pg.stacks.append(exc.stack or "")))
     pg.external, pg.requests, pg.errors = external, requests, errors
     yield pg
     ctx.close()
@@ -203,6 +204,7 @@ def _open_and_run(page, url: str):
     page.goto(url)
     page.wait_for_selector(".jp-Notebook .jp-Cell", timeout=60_000)
     _wait_kernel_idle(page, quiet_s=0.2)  # the kernel has started
+    page.errors_before_run = len(page.errors)
     page.evaluate("() => window.jupyterapp.commands.execute('notebook:run-all-cells')")
 
 
@@ -290,4 +292,9 @@ def test_hipapp_in_the_classic_notebook_interface_renders_offline(jupyter, offli
     finally:
         page.screenshot(path=str(artifacts / "notebook7_hipapp.png"))
     assert _external(page) == [], f"requests left loopback: {_external(page)}"
-    assert page.errors == [], f"errors thrown in the page: {page.errors}"
+    # Notebook 7.7's own page throws "Cannot read properties of undefined (reading 'schema')" while it loads,
+    # before any cell has run (a notebook holding only "1+1" does too): that one is its own, from its bundle
+    n = page.errors_before_run
+    theirs = [e for e, st in zip(page.errors[:n], page.stacks[:n]) if "/static/notebook/" not in st]
+    assert theirs == [], f"errors thrown in the page while it loaded: {theirs}"
+    assert page.errors[n:] == [], f"errors thrown in the page after the cell ran: {page.errors[n:]}"
