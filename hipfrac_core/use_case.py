@@ -217,11 +217,12 @@ def run_case(case: CaseInputs, *, out: str | os.PathLike | None = None, graph: "
 
         folder = prepare_output_folder(out, case_hash=case.hash, replace=replace)
     pid = _patient_id_for_store(case, patient_key, patient_id) if db is not None else None
-    if db is not None and pid is not None:  # the key is derived after minutes of computing: refuse a missing one now
+    if db is not None:  # opened and checked before minutes of computing: a store that cannot be used is refused now
         from hipfrac_core.store import Store
 
         with Store(db, key_file=key_file) as store:
-            store.require_key()
+            if pid is not None:  # the key is derived after the computing: a missing one is refused now too
+                store.require_key()
     graph = graph if graph is not None else StageGraph()
     refuse_swapped_images(case, graph)
     a = assess(case, graph=graph)

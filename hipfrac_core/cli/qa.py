@@ -175,10 +175,10 @@ def run_add(args: argparse.Namespace) -> int:
         raise InputError("the file has no DICOM Patient ID; pass --patient-key KEY (a pseudonymous key)")
     # the identifiers were read only to derive the key; the image kept in memory drops them
     img = img.replace(provenance=dataclasses.replace(img.provenance, identifiers=None))
-    geometry = segment_stage(img, side=args.side)
-    src = "reported" if args.neck_abmd is not None else None
-    qa = flag_segmentation(geometry, img, calibration_source=src)
-    with _store(args, image_root=args.image_root) as store:
+    with _store(args, image_root=args.image_root) as store:  # opened first: a bad store is refused before segmenting
+        geometry = segment_stage(img, side=args.side)
+        src = "reported" if args.neck_abmd is not None else None
+        qa = flag_segmentation(geometry, img, calibration_source=src)
         key = store.add_patient(args.patient_key, patient_id=pid)
         scan = store.add_scan(key, img, path=args.image if args.image_root else None)
         item = store.add_segmentation(scan, geometry, qa)

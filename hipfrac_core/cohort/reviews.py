@@ -157,19 +157,16 @@ def open_store(db: str | os.PathLike, *, key_file: str | os.PathLike | None = No
     itself; a file that is not a database, or a server that cannot be
     reached, is refused here (the driver's message would be several lines).
     """
-    from sqlalchemy.exc import ArgumentError, DBAPIError
+    from sqlalchemy.exc import DBAPIError
 
     from hipfrac_core.store import Store
+    from hipfrac_core.store.engine import open_error
 
     try:
         return Store(db, key_file=key_file)
-    except DBAPIError as e:
-        why = str(getattr(e, "orig", None) or e).strip().splitlines()
-        raise StoreError(f"cannot open the case store {os.fspath(db)!r} ({why[0] if why else type(e).__name__}); "
-                         "expected a hipfrac store (a SQLite file or a postgresql:// URL)") from None
-    except ArgumentError as e:
-        raise StoreError(f"--db {os.fspath(db)!r} is not a database address ({e}); expected a SQLite file path "
-                         "or a postgresql:// URL") from None
+    except DBAPIError as e:  # named without its password (open_error), as every store error is
+        raise StoreError(open_error(db, e) + "; expected a hipfrac store (a SQLite file or a postgresql:// URL)"
+                         ) from None
 
 
 def row_decision(store, patient_id: str, hip_sha256: str) -> ReviewDecision | None:

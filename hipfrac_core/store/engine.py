@@ -22,7 +22,7 @@ from pathlib import Path
 from sqlalchemy import URL, Engine, create_engine, event, make_url
 from sqlalchemy.exc import ArgumentError
 
-from hipfrac_core.errors import OutputError, StoreError
+from hipfrac_core.errors import HipfracError, OutputError, StoreError
 
 __all__ = ["DEFAULT_DB", "BUSY_TIMEOUT_S", "database_url", "make_engine", "sqlite_path", "safe_name",
            "open_error"]
@@ -38,7 +38,11 @@ def database_url(db: str | os.PathLike) -> URL:
     text = os.fspath(db)
     if "://" not in text:
         return URL.create("sqlite", database=str(Path(text).expanduser()))
-    url = make_url(text)
+    try:
+        url = make_url(text)
+    except (ArgumentError, ValueError):  # e.g. a port that is not a number; the text may hold a password
+        raise StoreError(f"--db {safe_name(text)!r} is not a database address; expected a SQLite file path or "
+                         "a postgresql://user:password@host:port/database URL") from None
     if url.drivername in ("postgresql", "postgres"):
         url = url.set(drivername="postgresql+psycopg")
     if url.get_backend_name() not in ("sqlite", "postgresql"):
@@ -59,7 +63,7 @@ def safe_name(db: str | os.PathLike) -> str:
         return text
     try:
         return database_url(text).render_as_string(hide_password=True)
-    except (ArgumentError, OutputError, ValueError):  # a URL that cannot be parsed: its scheme only
+    except (ArgumentError, HipfracError, ValueError):  # a URL that cannot be parsed: its scheme only
         return text.split("://", 1)[0] + "://..."
 
 
@@ -117,6 +121,8 @@ def _refuse_foreign(path: Path) -> None:
     if head and head != SQLITE_HEADER:
         raise StoreError(f"{str(path)!r} is not a database (no SQLite header); {expected}, got another kind of file")
     if head:  # another program's SQLite database: read-only look, before WAL mode or 0600 touch it
+        sidecars = [path.with_name(path.name + s) for s in ("-wal", "-shm")]
+        had = [p.exists() for p in sidecars]
         try:
             con = sqlite3.connect(f"{path.resolve().as_uri()}?mode=ro", uri=True)
             try:
@@ -124,10 +130,23 @@ def _refuse_foreign(path: Path) -> None:
             finally:
                 con.close()
         except sqlite3.DatabaseError as e:
+            _drop_new_sidecars(sidecars, had)  # a refusal leaves the folder as it was
             raise StoreError(f"cannot read the store {str(path)!r}: {e}; {expected}") from None
         if names and "schema_version" not in names:
             shown = ", ".join(sorted(names)[:5]) + (", ..." if len(names) > 5 else "")
             raise StoreError(f"{str(path)!r} is another program's SQLite database (tables {shown}); {expected}")
+
+
+def _drop_new_sidecars(sidecars: list[Path], had: list[bool]) -> None:
+    """Remove the ``-wal``/``-shm`` files a read-only look at a WAL-mode file created (an empty WAL only)."""
+    wal, shm = sidecars
+    if had[0] or had[1] or not wal.exists() or wal.stat().st_size:
+        return  # someone else's (or holding data): never removed
+    for p in (wal, shm):
+        try:
+            p.unlink()
+        except OSError:  # gone already, or a folder we may not change: nothing more to undo
+            pass
 
 
 def _private_file(path: Path) -> None:

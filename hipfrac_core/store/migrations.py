@@ -60,7 +60,14 @@ def current_version(conn: Connection) -> int | None:
     if not inspect(conn).has_table("schema_version"):
         return None
     t = metadata_for(1).tables["schema_version"]
-    return conn.execute(select(sa_func.max(t.c.version))).scalar_one_or_none()
+    have = conn.execute(select(sa_func.max(t.c.version))).scalar_one_or_none()
+    if have is None and conn.execute(select(sa_func.count()).select_from(t)).scalar_one() == 0:
+        raise StoreError("the store's schema_version table is empty; expected a hipfrac case store as hipfrac "
+                         "wrote it (every store records its schema version)")
+    if not isinstance(have, int) or isinstance(have, bool) or have < 1:  # SQLite keeps any text in an INTEGER
+        raise StoreError(f"the store's schema_version table holds {have!r}, not a schema version; expected a "
+                         "hipfrac case store as hipfrac wrote it")
+    return have
 
 
 def _mark(conn: Connection, version: int) -> None:

@@ -34,8 +34,14 @@ def dumps(value: Any) -> str | None:
 
 
 def loads(text: str | None) -> Any:
-    """A JSON column's value (NULL is None)."""
-    return None if text is None else json.loads(text)
+    """A JSON column's value (NULL is None); text that is not JSON is a damaged store (:class:`StoreError`)."""
+    if text is None:
+        return None
+    try:
+        return json.loads(text)
+    except (json.JSONDecodeError, TypeError) as e:  # hipfrac writes only dumps(): the row was changed outside it
+        raise StoreError(f"a value in the case store is not valid JSON ({type(e).__name__}: "
+                         f"{str(e).splitlines()[0]}); expected a store as hipfrac wrote it") from None
 
 
 @dataclass(frozen=True)

@@ -59,6 +59,8 @@ from sqlalchemy import (
     event,
 )
 
+from hipfrac_core.store.guard import bound_columns
+
 __all__ = ["SCHEMA_VERSION", "REVIEW_STATUSES", "metadata_for", "APPEND_ONLY_MESSAGE"]
 
 #: The schema version this hipfrac writes (older stores are upgraded by :mod:`.migrations`).
@@ -173,4 +175,6 @@ def metadata_for(version: int = SCHEMA_VERSION) -> MetaData:
               Column("value", Float, nullable=False),
               Column("at_utc", String(40), nullable=False),
               Index("ix_measurements_quantity", "quantity"))
+    # over-long text and out-of-range ids are refused the same way on both engines (SQLite would store them)
+    bound_columns(md)
     return md

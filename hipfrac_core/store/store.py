@@ -68,6 +68,7 @@ from hipfrac_core.io_utils import to_jsonable
 from hipfrac_core.store import keys as kf
 from hipfrac_core.store import migrations as mg
 from hipfrac_core.store.engine import DEFAULT_DB, make_engine, open_error
+from hipfrac_core.store.guard import guard_methods
 from hipfrac_core.store.records import (
     AuditEntry,
     ReviewItem,
@@ -89,6 +90,7 @@ SYSTEM_USER = "hipfrac"
 UNDO_WHAT = "undo"
 
 
+@guard_methods  # a database error in any public method is one StoreError line (guard.py)
 class Store:
     """The case store at ``db`` (a SQLite path, default ``./hipfrac.sqlite``, or a ``postgresql://`` URL).
 
@@ -129,6 +131,7 @@ class Store:
 
     def __init__(self, db: str | os.PathLike = DEFAULT_DB, *, image_root: str | os.PathLike | None = None,
                  upgrade: bool = True, key_file: str | os.PathLike | None = None):
+        self._db = db  # named (without its password) by the one-line errors of guard_methods
         keys = kf.KeySource(key_file)
         keys.check_named()  # a named key file that cannot be used is refused before the store is touched
         self.engine = make_engine(db)
@@ -548,8 +551,11 @@ class Store:
         """A reviewer's measurement of one quantity of a segmentation (for inter-reader agreement)."""
         if not math.isfinite(float(value)):
             raise InputError(f"measurement {quantity} must be a finite number, got {value!r}")
-        t = self.tables["measurements"]
+        t, seg = self.tables["measurements"], self.tables["segmentations"]
         with self.engine.begin() as conn:
+            # checked, not left to the foreign key: SQLite and PostgreSQL then refuse with the same line
+            if conn.execute(select(seg.c.id).where(seg.c.id == segmentation_id)).first() is None:
+                raise StoreError(f"no segmentation {segmentation_id} in the store")
             conn.execute(insert(t).values(segmentation_id=segmentation_id, reviewer=reviewer, quantity=quantity,
                                           value=float(value), at_utc=mg.utc_now()))
 

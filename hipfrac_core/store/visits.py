@@ -6,7 +6,6 @@ way.  Units: neck aBMD g/cm^2, T-score SD, forces N; dates YYYY-MM-DD.
 """
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from typing import Any
 
@@ -41,12 +40,19 @@ def _stored_t_scores(store, patient_key: str) -> dict[int, float | None]:
     """
     from sqlalchemy import select
 
+    from hipfrac_core.store.guard import store_errors
+    from hipfrac_core.store.records import loads
+
     t = store.tables["assessments"]
-    with store.engine.connect() as conn:
-        got = conn.execute(select(t.c.id, t.c.report_json).where(t.c.patient_key == patient_key)).all()
+
+    def read():
+        with store.engine.connect() as conn:
+            return conn.execute(select(t.c.id, t.c.report_json).where(t.c.patient_key == patient_key)).all()
+
+    got = store_errors(store._db, read)  # a database error here is one line too (as in Store's own methods)
     out: dict[int, float | None] = {}
     for aid, text in got:
-        ts = ((json.loads(text) if text else {}).get("bmd") or {}).get("t_score") or {}
+        ts = (((loads(text) if text else None) or {}).get("bmd") or {}).get("t_score") or {}
         out[int(aid)] = ts.get("value")
     return out
 

@@ -109,3 +109,36 @@ def db(request, tmp_path):
     if request.param == "sqlite":
         return str(tmp_path / "store.sqlite")
     return request.getfixturevalue("pg_url")
+
+
+#: The password of :func:`pg_secret`'s role: distinctive, so a test can scan every output for it.
+PG_SECRET = "Zq7-hipfrac-PW-91x"
+
+
+@pytest.fixture(scope="session")
+def pg_secret(pg_server):
+    """URL of a database owned by a role that must log in with :data:`PG_SECRET` (scram-sha-256).
+
+    The throwaway cluster trusts every local login; a line put first in its
+    ``pg_hba.conf`` (and a reload) makes this one role's password count, so a
+    wrong password is refused as on a real server.  Skipped when the server's
+    configuration file cannot be written (``HIPFRAC_TEST_PG_URL`` elsewhere).
+    """
+    role, name = "hipfrac_pw", f"hipfrac_pw_{uuid.uuid4().hex[:8]}"
+    admin = create_engine(pg_server, isolation_level="AUTOCOMMIT")
+    try:
+        with admin.connect() as c:
+            hba = Path(c.execute(text("SHOW hba_file")).scalar_one())
+            try:
+                old = hba.read_text()
+                hba.write_text(f"host all {role} 127.0.0.1/32 scram-sha-256\n" + old)
+            except OSError as e:
+                pytest.skip(f"cannot write the server's pg_hba.conf ({e.strerror})")
+            c.execute(text("SET password_encryption = 'scram-sha-256'"))
+            c.execute(text(f"CREATE ROLE {role} LOGIN PASSWORD '{PG_SECRET}'"))
+            c.execute(text(f'CREATE DATABASE "{name}" OWNER {role}'))
+            c.execute(text("SELECT pg_reload_conf()"))
+        url = make_url(pg_server).set(username=role, password=PG_SECRET, database=name)
+        yield url.render_as_string(hide_password=False)
+    finally:
+        admin.dispose()
