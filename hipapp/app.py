@@ -210,7 +210,10 @@ def open_review_store(qa: str, *, db: str | None, image_root: str | None = None,
         target = db or "./hipfrac.sqlite"
     else:
         if db is not None and str(db) != text:
-            raise InputError(f"--qa names the store {text!r} and --db another ({str(db)!r}); give the store once")
+            from hipfrac_core.store.engine import safe_name  # a URL is shown without its password
+
+            raise InputError(f"--qa names the store {safe_name(text)!r} and --db another ({safe_name(str(db))!r}); "
+                             "give the store once")
         target = text
         if "://" not in target and not Path(target).is_file():
             raise InputError(f"the store {target!r} does not exist; give a manifest (.csv) to queue scans into "

@@ -95,9 +95,9 @@ def store_label(db: str) -> str:
     text = str(db)
     if "://" not in text:
         return Path(text).name
-    from sqlalchemy import make_url
+    from hipfrac_core.store.engine import safe_name
 
-    return make_url(text).render_as_string(hide_password=True)
+    return safe_name(text).replace("postgresql+psycopg://", "postgresql://", 1)  # also an unparsable URL: masked
 
 
 def utc_words(utc: str | None) -> str:

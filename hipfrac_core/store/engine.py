@@ -41,7 +41,7 @@ def database_url(db: str | os.PathLike) -> URL:
     try:
         url = make_url(text)
     except (ArgumentError, ValueError):  # e.g. a port that is not a number; the text may hold a password
-        raise StoreError(f"--db {safe_name(text)!r} is not a database address; expected a SQLite file path or "
+        raise StoreError(f"--db {text.split('://', 1)[0] + '://...'!r} is not a database address; expected a SQLite file path or "
                          "a postgresql://user:password@host:port/database URL") from None
     if url.drivername in ("postgresql", "postgres"):
         url = url.set(drivername="postgresql+psycopg")

@@ -146,6 +146,10 @@ def _long_measurer(d: Path) -> list[str]:
             "--db", "h.sqlite"]
 
 
+def _bad_url(d: Path) -> list[str]:
+    return ["qa", "status", "--db", "postgresql://ann:Pw-Secret-3@db.local:port/hf"]  # port: not a number
+
+
 @dataclass(frozen=True)
 class Case:
     name: str
@@ -163,6 +167,7 @@ SQLITE_CASES = [
     Case("bad JSON in a report row", _bad_json_history, r"not valid JSON"),
     Case("bad JSON in a QA row", _bad_json_queue, r"not valid JSON"),
     Case("FIFO", _fifo, r"not a regular file"),
+    Case("unparsable URL", _bad_url, r"'postgresql://\.\.\.' is not a database address"),
     Case("qa measure 9999", _measure_unknown, r"no segmentation 9999 in the store"),
     Case("qa review 2**70", _review_huge, rf"from -2147483648 to 2147483647 .*got {HUGE}"),
     Case("qa queue --limit -1", _queue_limit, r"--limit must be a whole number >= 1"),
