@@ -93,6 +93,9 @@ def run(args) -> int:
 
     store = None
     try:
+        from hipfrac_core.report.publish import refuse_link
+
+        refuse_link(args.out)  # before the store is opened (or created) and anything is computed
         rows = read_manifest(args.manifest)
         options = options_from_args(args, **ensemble_options_from_args(args))
         if args.db is not None:

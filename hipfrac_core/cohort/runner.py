@@ -525,6 +525,9 @@ def run_cohort(rows: list[ManifestRow], out_dir: str | os.PathLike, config: Coho
                         "cannot take them")
     else:
         identity = case_inputs if case_inputs is not None else functools.partial(manifest_case_inputs, base_dir=base)
+    from hipfrac_core.report.publish import refuse_link
+
+    refuse_link(out_dir)  # a link as --out: refused before anything is written through it
     # An unreachable scheduler is a refusal: found on entering, before anything is created.
     with Executor(cfg.engine) as executor:
         return _run(rows, Path(out_dir), func, identity, executor, cfg, base=base, on_result=on_result, store=store)

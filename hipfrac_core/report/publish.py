@@ -52,7 +52,7 @@ from typing import Callable, Collection, Mapping
 
 from hipfrac_core.errors import OutputError, UnsafePathError
 
-__all__ = ["Target", "check_target", "publish_folder", "remove_stale_staging", "is_staging_name",
+__all__ = ["Target", "check_target", "refuse_link", "publish_folder", "remove_stale_staging", "is_staging_name",
            "STAGING_MARK"]
 
 #: Every staging folder's name contains this mark (and starts with a dot).
@@ -136,14 +136,37 @@ def _foreign_entries(folder: Path, recognise: Recognise) -> list[str]:
                       if not (e.is_file(follow_symlinks=False) and recognise(Path(e.path))))
 
 
+def refuse_link(out_dir) -> None:
+    """Refuse (:class:`OutputError`, one line) an output path that is itself a symbolic link, dangling or not.
+
+    A link is re-pointed by whoever owns its folder: between the check and the
+    write the files could land anywhere, and a dangling link would create its
+    target.  So nothing is written through one; the link and its target are
+    left as they are.  (Links in the folders above it are the user's layout
+    and are followed.)
+    """
+    shown = os.fspath(out_dir)
+    if not shown or not os.path.islink(shown):
+        return
+    try:
+        os.stat(shown)
+    except OSError as e:
+        if e.errno == errno.ELOOP:
+            raise _refuse(shown, "is a loop of symbolic links; expected a folder") from None
+        raise _refuse(shown, f"is a symbolic link to nothing ({os.readlink(shown)!r}); expected a folder (not a "
+                             "link), which is created when missing") from None
+    raise _refuse(shown, f"is a symbolic link (to {os.readlink(shown)!r}); expected the folder itself, not a link "
+                         "to it")
+
+
 def check_target(out_dir, *, recognise: Recognise, expected: str) -> Target:
     """Check that a set can be published into ``out_dir``; raise :class:`OutputError` (one line) if not.
 
     Parameters
     ----------
     out_dir : path-like
-        The output folder.  A symbolic link is followed: the set is published
-        where it points.
+        The output folder.  A symbolic link is refused (:func:`refuse_link`);
+        links in the folders above it are followed.
     recognise : callable
         ``recognise(path) -> bool`` for a regular file in an existing output
         folder: True when it is part of an earlier set that may be replaced.
@@ -158,6 +181,7 @@ def check_target(out_dir, *, recognise: Recognise, expected: str) -> Target:
     shown = os.fspath(out_dir)
     if not shown:
         raise OutputError("no output folder given; expected a folder path")
+    refuse_link(shown)  # before anything else looks through it
     real = Path(os.path.realpath(shown))
     if is_staging_name(real.name):
         # another publish's clean-up may delete it at any moment

@@ -442,15 +442,15 @@ def test_rename_fallback_without_renameat2(b_assessment, a_set, tmp_path, monkey
     assert sorted(os.listdir(tmp_path)) == ["out"]
 
 
-def test_publishing_follows_a_symlinked_output_folder(b_assessment, a_set, tmp_path):
+def test_publishing_refuses_a_symlinked_output_folder(b_assessment, a_set, tmp_path):
+    """A link as the output folder is refused (issue 21): the link and the set it points to stay as they were."""
     real = _copy_set(a_set[0], tmp_path / "real")
     (tmp_path / "link").symlink_to(real)
-    with pytest.raises(OutputError, match="holds the report of another case"):
-        report.write_report(b_assessment, tmp_path / "link")  # B never replaces A's set unasked
+    for replace in (False, True):
+        with pytest.raises(OutputError, match="is a symbolic link"):
+            report.write_report(b_assessment, tmp_path / "link", replace=replace)
+    assert os.readlink(tmp_path / "link") == str(real)
     assert _assert_complete_set(real, {a_set[1]})
-    files = report.write_report(b_assessment, tmp_path / "link", replace=True)
-    assert (tmp_path / "link").is_symlink() and all(p.parent == real.resolve() for p in files.values())
-    assert _assert_complete_set(real, {b_assessment.case_hash})
 
 
 def _dead_pid() -> int:
@@ -484,7 +484,7 @@ def test_leftovers_of_a_crash_are_removed_and_never_read_as_a_report(b_assessmen
 
 def test_a_failed_write_names_the_folder_asked_for_not_the_staging_folder(b_assessment, tmp_path, monkeypatch):
     """A full disk while staging names ``out``; the hidden staging name never reaches the user (issue 20)."""
-    def full(staging, name, data):
+    def full(staging, name, data, private=False):
         raise OSError(errno.ENOSPC, "No space left on device", str(Path(staging) / name))
 
     monkeypatch.setattr(publish, "_write_staged", full)
