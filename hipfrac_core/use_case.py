@@ -1,7 +1,7 @@
 """The one use case of hipfrac: a case in, its assessment, ensemble, report and visit out.
 
-    CaseInputs --assess--> Assessment --(ensemble_n)--> ensemble --(db)--> visit --(out)--> report set
-                                                                              \\____ withdrawn if publishing fails
+    CaseInputs --assess--> Assessment --(ensemble_n)--> ensemble --(db)--> pending visit --(out)--> report set
+                                                                   visit published <--/  (withdrawn if it fails)
 
 :func:`run_case` is what ``hipfrac assess`` (and ``demo``), the GUI's report
 export and the cohort worker call; none of them composes these steps itself.
@@ -18,10 +18,13 @@ The order is fixed here once:
    nothing is computed twice);
 3. the fall ensemble when the case's options ask for one -- a precomputed
    ensemble is used only if it carries this case's hash;
-4. file the visit in the case store, once per case hash (the trend of the
-   report includes it);
-5. publish the report set; if that fails, a visit filed by step 4 is
-   withdrawn, so a visit never stands without its report.
+4. file the visit in the case store, once per case hash, *pending* its
+   report (the trend of the report includes it; history does not yet);
+5. publish the report set -- its hash is recorded on the pending visit just
+   before -- then mark the visit published (one statement).  If publishing
+   fails, a visit filed by step 4 is withdrawn; if the process dies, the
+   visit stays pending, is no visit, and the next run of the same case
+   completes it (:mod:`hipfrac_core.store.visits`).
 
 Every result (:class:`CaseRun`) carries the case hash of the inputs it was
 computed from.
@@ -240,37 +243,74 @@ def run_case(case: CaseInputs, *, out: str | os.PathLike | None = None, graph: "
             timing["ensemble"] = time.perf_counter() - t0
     if before_publish is not None:
         before_publish(a)
-    visit = trend = None
+    visit: dict[str, Any] | None = None
+    trend = None
+    pending = folder is not None  # with a report to publish, the visit is filed pending it (module doc)
     if db is not None and a:
-        visit, trend = _file(a, db=db, patient_key=patient_key, patient_id=pid, key_file=key_file)
+        visit, trend = _file(a, db=db, patient_key=patient_key, patient_id=pid, key_file=key_file, pending=pending)
+        _visit_test_pause("filed")
     files: dict[str, Path] = {}
     if folder is not None:
         from hipfrac_core.report import write_report
 
+        filed = visit  # bound for the callbacks below (mypy: not None there once checked)
+
+        def rendered(sha256: str) -> None:  # the hash of the set about to be published, on its pending visit
+            if filed is not None and filed["pending"]:
+                aid = filed["assessment_id"]
+                _on_store(db, key_file, lambda store, v: v.set_pending_report(store, aid, sha256))
+            _visit_test_pause("rendered")
+
         try:
             files = dict(write_report(a, folder, include_identifiers=include_identifiers, ensemble=ens, trend=trend,
-                                      replace=replace))
+                                      replace=replace, on_rendered=rendered))
         except BaseException:  # whatever stopped the publishing (re-raised): the visit goes with its report
-            if visit is not None and visit["new"] and db is not None:  # a visit is filed only with a db
-                from hipfrac_core.store import Store
-
-                with Store(db, key_file=key_file) as store:
-                    store.withdraw_assessment(visit["assessment_id"])
+            if filed is not None and filed["new"]:
+                aid = filed["assessment_id"]
+                _on_store(db, key_file, lambda store, v: v.withdraw_visit(store, aid))
             raise
+        if filed is not None and filed["pending"]:
+            aid = filed["assessment_id"]
+            _visit_test_pause("published")
+            _on_store(db, key_file, lambda store, v: v.mark_published(store, aid))
+    if visit is not None:
+        visit = {k: v for k, v in visit.items() if k != "pending"}
     # case.hash is a.case_hash: assess() records the case's own hash
     return CaseRun(case_hash=case.hash, assessment=a, ensemble=ens, files=files, out=folder, visit=visit,
                    warnings=tuple(dict.fromkeys(warnings)), timing_s=timing)
 
 
+def _visit_test_pause(point: str) -> None:
+    """Stop at ``point`` of filing a visit when ``HIPFRAC_TEST_VISIT_PAUSE`` names it (unset: never).
+
+    The SIGKILL test (tests/store/test_visit_atomic.py) kills ``hipfrac
+    assess --db`` there: the child says where it stopped on stderr and
+    waits to be killed.
+    """
+    if os.environ.get("HIPFRAC_TEST_VISIT_PAUSE") == point:
+        import sys
+
+        print(f"hipfrac-test-paused {point}", file=sys.stderr, flush=True)
+        time.sleep(600)
+
+
+def _on_store(db, key_file, fn: Callable[[Any, Any], None]) -> None:
+    """``fn(store, visits module)`` on the store at ``db`` (opened for it, closed after)."""
+    from hipfrac_core.store import Store, visits
+
+    with Store(db, key_file=key_file) as store:
+        fn(store, visits)
+
+
 def _file(a: "Assessment", *, db: str, patient_key: str | None, patient_id: str | None,
-          key_file: str | os.PathLike | None) -> tuple[dict[str, Any], "Trend"]:
-    """File the visit once per case hash; the visit and the patient's trend (this visit marked)."""
+          key_file: str | os.PathLike | None, pending: bool) -> tuple[dict[str, Any], "Trend"]:
+    """File the visit once per case hash (``pending`` its report); the visit and the trend (this visit marked)."""
     from hipfrac_core.report import Trend
     from hipfrac_core.store import Store
     from hipfrac_core.store.visits import file_visit, visit_rows
 
     with Store(db, key_file=key_file) as store:
-        v = file_visit(store, a, patient_key=patient_key, patient_id=patient_id)
-        rows = visit_rows(store, v.patient_key)
+        v = file_visit(store, a, patient_key=patient_key, patient_id=patient_id, pending=pending)
+        rows = visit_rows(store, v.patient_key, current=v.assessment_id)
     trend = Trend.from_history(rows, current_case_hash=a.case_hash)
-    return {**v.to_dict(), "visits": len(trend.visits)}, trend
+    return {**v.to_dict(), "visits": len(trend.visits), "pending": v.pending}, trend

@@ -279,8 +279,13 @@ def record_in_history(store, patient_id: str, record: Mapping[str, Any]) -> int 
     """
     key = store.add_patient(patient_id=patient_id)
     chash = record.get("case_hash")
-    if chash in {h["case_hash"] for h in store.history(key)}:
-        return None
+    for h in store.history(key):
+        if h["case_hash"] == chash:
+            from hipfrac_core.store.visits import mark_published, pending_visits
+
+            if int(h["id"]) in pending_visits(store):  # a killed run's pending visit: this record completes it
+                mark_published(store, int(h["id"]))
+            return None
     hip = (record.get("inputs") or {}).get("hip") or {}
     sha = hip.get("sha256")
     scan = store.find_scan(key, sha) if sha else None

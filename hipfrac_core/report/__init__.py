@@ -40,7 +40,7 @@ from hipfrac_core.report.publish import check_target, publish_folder
 from hipfrac_core.report.report_set import case_hash_of, is_report_file, read_report_set, sibling_digests
 from hipfrac_core.report.trend import Trend
 
-__all__ = ["write_report", "build_report_dict", "validate_report", "load_schema", "prepare_output_folder",
+__all__ = ["write_report", "report_set_sha256", "build_report_dict", "validate_report", "load_schema", "prepare_output_folder",
            "read_report_set", "default_report_folder", "REPORT_FILES", "REPORTS_ROOT_NAME", "Trend"]
 
 REPORT_FILES = {"json": "report.json", "pdf": "report.pdf", "html": "report.html"}
@@ -160,9 +160,24 @@ def prepare_output_folder(out_dir, *, case_hash: str | None = None, replace: boo
     return path
 
 
+def report_set_sha256(files: dict[str, bytes]) -> str:
+    """SHA-256 over a report set's files (names sorted; each name, its length and its bytes).
+
+    >>> report_set_sha256({"report.json": b"{}"}) == report_set_sha256({"report.json": b"{}"})
+    True
+    """
+    import hashlib
+
+    h = hashlib.sha256()
+    for name in sorted(files):
+        data = files[name]
+        h.update(name.encode("utf-8") + b"\0" + str(len(data)).encode("ascii") + b"\0" + data)
+    return h.hexdigest()
+
+
 def write_report(assessment, out_dir, *, include_identifiers: bool = False,
                  formats=("json", "pdf", "html"), ensemble=None, trend: Trend | None = None,
-                 replace: bool = False) -> dict[str, Path]:
+                 replace: bool = False, on_rendered=None) -> dict[str, Path]:
     """Publish report.json / report.pdf / report.html for ``assessment`` as the contents of ``out_dir``.
 
     Everything is rendered in memory first; then the files replace the
@@ -173,6 +188,9 @@ def write_report(assessment, out_dir, *, include_identifiers: bool = False,
     (see :func:`build_report_dict`) the "Trend over visits" section and
     ``trend``, when it has more than one visit.  A folder holding another
     case's report is refused unless ``replace`` (:func:`prepare_output_folder`).
+    ``on_rendered(sha256)``, when given, is called with the report set's hash
+    (:func:`report_set_sha256`) after rendering and before anything is
+    written (the case store files its pending visit with it).
     With ``include_identifiers`` every file is written mode 0600 (owner only).
 
     Returns
@@ -213,6 +231,8 @@ def write_report(assessment, out_dir, *, include_identifiers: bool = False,
         rep["report"]["sha256"] = sibling_digests(payload)
         validate_report(rep)
         payload["json"] = (json.dumps(rep, indent=2) + "\n").encode("utf-8")
+    if on_rendered is not None:
+        on_rendered(report_set_sha256({REPORT_FILES[f]: payload[f] for f in formats}))
     published = publish_folder(out, {REPORT_FILES[f]: payload[f] for f in formats}, recognise=is_report_file,
                                owned_names=REPORT_FILES.values(), expected=_expected(),
                                private=bool(include_identifiers))  # a report with identifiers: owner only (0600)

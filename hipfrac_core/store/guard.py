@@ -104,12 +104,12 @@ class BoundedString(TypeDecorator):
 
     def __init__(self, length: int, column: str = "", **kw):
         super().__init__(length, **kw)
-        self.column = column
+        self.column, self.max_length = column, int(length)
 
     def process_bind_param(self, value, dialect):
-        if value is not None and len(str(value)) > int(self.impl.length):
+        if value is not None and len(str(value)) > self.max_length:
             name = self.column.rsplit(".", 1)[-1]
-            raise InputError(f"{name} must be at most {self.impl.length} characters (the size of the store's "
+            raise InputError(f"{name} must be at most {self.max_length} characters (the size of the store's "
                              f"column {self.column}), got {len(str(value))} characters")
         return value
 

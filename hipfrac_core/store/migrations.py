@@ -39,7 +39,8 @@ from hipfrac_core.errors import StoreError
 from hipfrac_core.store import keys as kf
 from hipfrac_core.store.schema import SCHEMA_VERSION, metadata_for
 
-__all__ = ["MIGRATIONS", "SALT_KEY", "STORE_ID_KEY", "KEY_CHECK_KEY", "create_schema", "current_version",
+__all__ = ["MIGRATIONS", "SALT_KEY", "STORE_ID_KEY", "KEY_CHECK_KEY", "PENDING_VISIT_PREFIX",
+           "create_schema", "current_version",
            "upgrade", "utc_now", "read_settings", "scrub_moved_salt"]
 
 #: settings key of the patient-key HMAC salt in stores of schema 1 and 2 (version 3 moved it out).
@@ -48,6 +49,8 @@ SALT_KEY = "patient_key_salt"
 STORE_ID_KEY = "store_id"
 #: settings key of the key's check value (:func:`.keys.key_check`), schema 3.
 KEY_CHECK_KEY = "key_check"
+#: settings key prefix of a visit filed but not yet published (+ assessment id; :mod:`.visits`).
+PENDING_VISIT_PREFIX = "pending_visit:"
 
 
 def utc_now() -> str:

@@ -365,8 +365,12 @@ class Store:
                     .scalars()]
 
     def add_assessment(self, assessment: Any, *, patient_key: str, scan_id: int | None = None,
-                       visit_date: Any = None) -> int:
-        """Store an assessment's de-identified report (an :class:`Assessment` or its ``to_dict``); return its id."""
+                       visit_date: Any = None, pending: str | None = None) -> int:
+        """Store an assessment's de-identified report (an :class:`Assessment` or its ``to_dict``); return its id.
+
+        ``pending`` (:mod:`.visits`): the visit is filed as *pending* its
+        report, in the same transaction; it is not a visit until published.
+        """
         if hasattr(assessment, "to_dict") and hasattr(assessment, "record"):
             rec = assessment.to_dict()  # de-identified: no patient ID, DICOM identifiers or paths
         else:
@@ -394,7 +398,11 @@ class Store:
                 fri_json=dumps(fri), loads_json=dumps(load_cases),
                 neck_abmd_g_cm2=None if abmd is None or not math.isfinite(abmd) else float(abmd),
                 software_version=str(soft), visit_date=iso_date(visit_date, "visit_date"), created_utc=mg.utc_now()))
-            return new_id(res)
+            aid = new_id(res)
+            if pending is not None:
+                conn.execute(insert(self.tables["settings"]).values(key=f"{mg.PENDING_VISIT_PREFIX}{aid}",
+                                                                    value=pending))
+            return aid
 
     def withdraw_assessment(self, assessment_id: int) -> None:
         """Remove an assessment whose report could not be published (a visit never stands without its report).
