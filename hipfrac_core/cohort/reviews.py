@@ -157,19 +157,16 @@ def open_store(db: str | os.PathLike, *, key_file: str | os.PathLike | None = No
     itself; a file that is not a database, or a server that cannot be
     reached, is refused here (the driver's message would be several lines).
     """
-    from sqlalchemy.exc import ArgumentError, DBAPIError
+    from sqlalchemy.exc import DBAPIError
 
     from hipfrac_core.store import Store
+    from hipfrac_core.store.engine import open_error
 
     try:
         return Store(db, key_file=key_file)
-    except DBAPIError as e:
-        why = str(getattr(e, "orig", None) or e).strip().splitlines()
-        raise StoreError(f"cannot open the case store {os.fspath(db)!r} ({why[0] if why else type(e).__name__}); "
-                         "expected a hipfrac store (a SQLite file or a postgresql:// URL)") from None
-    except ArgumentError as e:
-        raise StoreError(f"--db {os.fspath(db)!r} is not a database address ({e}); expected a SQLite file path "
-                         "or a postgresql:// URL") from None
+    except DBAPIError as e:  # named without its password (open_error), as every store error is
+        raise StoreError(open_error(db, e) + "; expected a hipfrac store (a SQLite file or a postgresql:// URL)"
+                         ) from None
 
 
 def row_decision(store, patient_id: str, hip_sha256: str) -> ReviewDecision | None:
@@ -282,8 +279,13 @@ def record_in_history(store, patient_id: str, record: Mapping[str, Any]) -> int 
     """
     key = store.add_patient(patient_id=patient_id)
     chash = record.get("case_hash")
-    if chash in {h["case_hash"] for h in store.history(key)}:
-        return None
+    for h in store.history(key):
+        if h["case_hash"] == chash:
+            from hipfrac_core.store.visits import mark_published, pending_visits
+
+            if int(h["id"]) in pending_visits(store):  # a killed run's pending visit: this record completes it
+                mark_published(store, int(h["id"]))
+            return None
     hip = (record.get("inputs") or {}).get("hip") or {}
     sha = hip.get("sha256")
     scan = store.find_scan(key, sha) if sha else None

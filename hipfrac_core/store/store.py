@@ -68,6 +68,7 @@ from hipfrac_core.io_utils import to_jsonable
 from hipfrac_core.store import keys as kf
 from hipfrac_core.store import migrations as mg
 from hipfrac_core.store.engine import DEFAULT_DB, make_engine, open_error
+from hipfrac_core.store.guard import guard_methods
 from hipfrac_core.store.records import (
     AuditEntry,
     ReviewItem,
@@ -89,6 +90,7 @@ SYSTEM_USER = "hipfrac"
 UNDO_WHAT = "undo"
 
 
+@guard_methods  # a database error in any public method is one StoreError line (guard.py)
 class Store:
     """The case store at ``db`` (a SQLite path, default ``./hipfrac.sqlite``, or a ``postgresql://`` URL).
 
@@ -129,6 +131,7 @@ class Store:
 
     def __init__(self, db: str | os.PathLike = DEFAULT_DB, *, image_root: str | os.PathLike | None = None,
                  upgrade: bool = True, key_file: str | os.PathLike | None = None):
+        self._db = db  # named (without its password) by the one-line errors of guard_methods
         keys = kf.KeySource(key_file)
         keys.check_named()  # a named key file that cannot be used is refused before the store is touched
         self.engine = make_engine(db)
@@ -362,8 +365,12 @@ class Store:
                     .scalars()]
 
     def add_assessment(self, assessment: Any, *, patient_key: str, scan_id: int | None = None,
-                       visit_date: Any = None) -> int:
-        """Store an assessment's de-identified report (an :class:`Assessment` or its ``to_dict``); return its id."""
+                       visit_date: Any = None, pending: str | None = None) -> int:
+        """Store an assessment's de-identified report (an :class:`Assessment` or its ``to_dict``); return its id.
+
+        ``pending`` (:mod:`.visits`): the visit is filed as *pending* its
+        report, in the same transaction; it is not a visit until published.
+        """
         if hasattr(assessment, "to_dict") and hasattr(assessment, "record"):
             rec = assessment.to_dict()  # de-identified: no patient ID, DICOM identifiers or paths
         else:
@@ -391,7 +398,11 @@ class Store:
                 fri_json=dumps(fri), loads_json=dumps(load_cases),
                 neck_abmd_g_cm2=None if abmd is None or not math.isfinite(abmd) else float(abmd),
                 software_version=str(soft), visit_date=iso_date(visit_date, "visit_date"), created_utc=mg.utc_now()))
-            return new_id(res)
+            aid = new_id(res)
+            if pending is not None:
+                conn.execute(insert(self.tables["settings"]).values(key=f"{mg.PENDING_VISIT_PREFIX}{aid}",
+                                                                    value=pending))
+            return aid
 
     def withdraw_assessment(self, assessment_id: int) -> None:
         """Remove an assessment whose report could not be published (a visit never stands without its report).
@@ -548,8 +559,11 @@ class Store:
         """A reviewer's measurement of one quantity of a segmentation (for inter-reader agreement)."""
         if not math.isfinite(float(value)):
             raise InputError(f"measurement {quantity} must be a finite number, got {value!r}")
-        t = self.tables["measurements"]
+        t, seg = self.tables["measurements"], self.tables["segmentations"]
         with self.engine.begin() as conn:
+            # checked, not left to the foreign key: SQLite and PostgreSQL then refuse with the same line
+            if conn.execute(select(seg.c.id).where(seg.c.id == segmentation_id)).first() is None:
+                raise StoreError(f"no segmentation {segmentation_id} in the store")
             conn.execute(insert(t).values(segmentation_id=segmentation_id, reviewer=reviewer, quantity=quantity,
                                           value=float(value), at_utc=mg.utc_now()))
 
