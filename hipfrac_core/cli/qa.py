@@ -52,7 +52,13 @@ key, needed only where a patient key is derived from a Patient ID -- and
     :data:`hipfrac_core.qa.measure.QUANTITIES`: ICC(2,1) with 95 % CI over
     the items every reviewer measured and Bland-Altman bias and 95 % limits
     of agreement for each pair of reviewers (``--json``: ``{"quantities":
-    {Q: ...}, "skipped": {Q: reason}, "reference_load": ...}``).
+    {Q: ...}, "skipped": {Q: reason}, "reference_load": ...}``);
+``verify``
+    checks the audit log's hash chain and its append-only triggers
+    (:mod:`hipfrac_core.store.audit`): exit 0 when whole; exit 1 naming the
+    first bad row and what is wrong ("content changed", "row missing",
+    "trigger missing"), every problem on its own line (``--json``:
+    ``{"ok": false, "problems": [{"row", "problem", "detail"}], ...}``).
 
 """
 from __future__ import annotations
@@ -62,7 +68,7 @@ import argparse
 from hipfrac_core.cli.common import add_key_file_option, emit_json, parse_head_circle, positive_number
 
 __all__ = ["register", "run_add", "run_queue", "run_review", "run_status", "run_export", "run_measure",
-           "run_agreement"]
+           "run_agreement", "run_verify"]
 
 
 def _db_option(p) -> None:
@@ -152,6 +158,11 @@ def register(sub) -> None:
     g.add_argument("--quantity", default=None, help="one quantity (default: every quantity measured)")
     _db_option(g)
     g.set_defaults(func=run_agreement)
+
+    v = qsub.add_parser("verify", help="check the audit log's hash chain and triggers (exit 1 naming the first "
+                                       "bad row)")
+    _db_option(v)
+    v.set_defaults(func=run_verify)
 
 
 def _store(args, **kw):
@@ -326,7 +337,7 @@ EXPORT_FILES = ("decisions.csv", "audit_log.csv")
 DECISION_COLUMNS = ("id", "patient_key", "scan_sha256", "status", "reviewer", "updated_utc", "value", "comment",
                     "priority", "flags", "version", "segmentation_id")
 AUDIT_COLUMNS = ("id", "who", "at_utc", "what", "review_item_id", "automatic_value", "new_value",
-                 "software_version", "case_hash")
+                 "software_version", "case_hash", "os_user", "host")
 
 
 def _csv(columns, rows) -> bytes:
@@ -419,3 +430,20 @@ def run_agreement(args: argparse.Namespace) -> int:
         for q, why in skipped.items():
             print(f"{q}: skipped ({why})")
     return 0
+
+
+def run_verify(args: argparse.Namespace) -> int:
+    """Exit 0 when the audit log is whole, 1 (not 2: the store was read, what it holds is wrong) when not."""
+    with _store(args, warn_audit=False) as store:  # the verdict below is the whole check: no warning before it
+        problems = store.verify_audit()
+        rows = len(store.audit_log())
+    if args.json:
+        emit_json({"ok": not problems, "audit_rows": rows, "problems": [p.to_dict() for p in problems],
+                   "first_bad_row": next((p.row_id for p in problems if p.row_id is not None), None)})
+    elif not problems:
+        print(f"audit log intact: {rows} rows, hash chain whole, append-only triggers in place")
+    else:
+        print(f"audit log NOT intact ({len(problems)} problem(s)); first: {problems[0].words()}")
+        for p in problems[1:]:
+            print(f"  {p.words()}")
+    return 0 if not problems else 1

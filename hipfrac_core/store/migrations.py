@@ -22,6 +22,14 @@ Migrations
     ``key_check``, in the transaction that records version 3.  A key file
     that cannot be written, or one holding another key, stops the migration
     with the store unchanged.
+3 -> 4
+    the audit log becomes tamper-evident (:mod:`.audit`): ``audit_log``
+    gains ``os_user``, ``host``, ``prev_hash`` and ``row_hash``; the hash
+    chain is computed over the existing rows in id order (their content
+    unchanged; their OS user and host stay NULL: never recorded) and its
+    head written to ``settings``.  The append-only triggers are dropped for
+    that one rewrite and created again in the same transaction.  Keys and
+    pseudonyms are untouched.
 """
 from __future__ import annotations
 
@@ -36,6 +44,7 @@ from sqlalchemy.exc import DBAPIError
 
 from hipfrac_core._version import __version__
 from hipfrac_core.errors import StoreError
+from hipfrac_core.store import audit
 from hipfrac_core.store import keys as kf
 from hipfrac_core.store.schema import SCHEMA_VERSION, metadata_for
 
@@ -92,6 +101,8 @@ def create_schema(conn: Connection, version: int = SCHEMA_VERSION, *, keys: kf.K
         key = (keys if keys is not None else kf.KeySource()).create(store_id)
         conn.execute(insert(t), [{"key": STORE_ID_KEY, "value": store_id},
                                  {"key": KEY_CHECK_KEY, "value": kf.key_check(key, store_id)}])
+    if version >= 4:
+        conn.execute(insert(t).values(key=audit.HEAD_KEY, value=audit.initial_head()))
     for v in range(1, version + 1):
         _mark(conn, v)
 
@@ -113,6 +124,13 @@ def _v2_to_v3(conn: Connection, keys: kf.KeySource) -> None:
     conn.execute(delete(t).where(t.c.key == SALT_KEY))
     conn.execute(insert(t), [{"key": STORE_ID_KEY, "value": store_id},
                              {"key": KEY_CHECK_KEY, "value": kf.key_check(key, store_id)}])
+
+
+def _v3_to_v4(conn: Connection, keys: kf.KeySource) -> None:
+    for name, kind in (("os_user", "VARCHAR(128)"), ("host", "VARCHAR(255)"), ("prev_hash", "VARCHAR(64)"),
+                       ("row_hash", "VARCHAR(64)")):
+        conn.execute(DDL(f"ALTER TABLE audit_log ADD COLUMN {name} {kind}"))
+    audit.rechain(conn)
 
 
 def scrub_moved_salt(engine: Engine) -> None:
@@ -145,7 +163,7 @@ def scrub_moved_salt(engine: Engine) -> None:
 
 
 #: target version -> the function that brings a store of the version before to it (with the store's key source).
-MIGRATIONS: dict[int, Callable[[Connection, kf.KeySource], None]] = {2: _v1_to_v2, 3: _v2_to_v3}
+MIGRATIONS: dict[int, Callable[[Connection, kf.KeySource], None]] = {2: _v1_to_v2, 3: _v2_to_v3, 4: _v3_to_v4}
 
 
 def upgrade(conn: Connection, target: int = SCHEMA_VERSION, *, keys: kf.KeySource | None = None) -> list[int]:

@@ -77,12 +77,15 @@ class AuditEntry:
     new_value: Any
     software_version: str
     case_hash: str | None
+    #: the OS user and host of the process that wrote the row (schema 4; None in older rows)
+    os_user: str | None = None
+    host: str | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return {"id": self.id, "who": self.who, "at_utc": self.at_utc, "what": self.what,
                 "review_item_id": self.review_item_id, "automatic_value": self.automatic_value,
                 "new_value": self.new_value, "software_version": self.software_version,
-                "case_hash": self.case_hash}
+                "case_hash": self.case_hash, "os_user": self.os_user, "host": self.host}
 
 
 def iso_date(value: Any, name: str) -> str | None:

@@ -32,7 +32,11 @@ Version 1 (the first released store)
 Version 2 adds ``review_items.comment`` and the ``measurements`` table
 (reviewer measurements of a segmentation's quantities, for inter-reader
 agreement).  Version 3 has the tables of version 2: only what ``settings``
-holds changed (:mod:`.migrations`).
+holds changed (:mod:`.migrations`).  Version 4 makes the audit log
+tamper-evident (:mod:`.audit`): each row also holds the OS user and host
+that wrote it (``os_user``, ``host``: beside the free-text reviewer name in
+``who``, which anyone can type) and a hash chain (``prev_hash``,
+``row_hash``); ``settings`` holds the chain's head.
 
 Times are ISO 8601 UTC strings (``2026-12-15T20:47:29.123456+00:00``): the
 same text on both engines, sortable, and never converted to local time.
@@ -59,10 +63,11 @@ from sqlalchemy import (
     event,
 )
 
-__all__ = ["SCHEMA_VERSION", "REVIEW_STATUSES", "metadata_for", "APPEND_ONLY_MESSAGE"]
+__all__ = ["SCHEMA_VERSION", "REVIEW_STATUSES", "metadata_for", "APPEND_ONLY_MESSAGE", "AUDIT_TRIGGERS",
+           "audit_trigger_ddl"]
 
 #: The schema version this hipfrac writes (older stores are upgraded by :mod:`.migrations`).
-SCHEMA_VERSION = 3
+SCHEMA_VERSION = 4
 
 #: Status of a review item.
 REVIEW_STATUSES = ("open", "accepted", "corrected", "rejected")
@@ -73,28 +78,41 @@ APPEND_ONLY_MESSAGE = "audit_log is append-only: rows can never be updated or de
 _HASH = 64  # SHA-256 hex
 
 
+#: dialect -> the names of the triggers that keep ``audit_log`` append-only (what ``qa verify`` looks for).
+AUDIT_TRIGGERS = {"sqlite": ("audit_log_no_update", "audit_log_no_delete"),
+                  "postgresql": ("audit_log_no_change", "audit_log_no_truncate")}
+
+
+def audit_trigger_ddl(dialect: str) -> list[str]:
+    """The statements that create the append-only triggers of ``audit_log`` on ``dialect``.
+
+    Shared by table creation and by the migration that rewrites the rows
+    once (it drops the triggers, fills the hash chain, and creates them again).
+    """
+    if dialect == "sqlite":
+        return [f"CREATE TRIGGER audit_log_no_{op.lower()} BEFORE {op} ON audit_log "
+                f"BEGIN SELECT RAISE(ABORT, '{APPEND_ONLY_MESSAGE}'); END" for op in ("UPDATE", "DELETE")]
+    if dialect == "postgresql":
+        return ["CREATE OR REPLACE FUNCTION hipfrac_audit_append_only() RETURNS trigger AS $$ "
+                f"BEGIN RAISE EXCEPTION '{APPEND_ONLY_MESSAGE}'; END; $$ LANGUAGE plpgsql",
+                "CREATE TRIGGER audit_log_no_change BEFORE UPDATE OR DELETE ON audit_log "
+                "FOR EACH ROW EXECUTE FUNCTION hipfrac_audit_append_only()",
+                "CREATE TRIGGER audit_log_no_truncate BEFORE TRUNCATE ON audit_log "
+                "FOR EACH STATEMENT EXECUTE FUNCTION hipfrac_audit_append_only()"]
+    return []
+
+
 def _audit_triggers(table: Table) -> None:
     """Attach the append-only triggers to ``audit_log`` (created with the table)."""
-    for op in ("UPDATE", "DELETE"):
-        event.listen(table, "after_create", DDL(
-            f"CREATE TRIGGER audit_log_no_{op.lower()} BEFORE {op} ON audit_log "
-            f"BEGIN SELECT RAISE(ABORT, '{APPEND_ONLY_MESSAGE}'); END").execute_if(dialect="sqlite"))
-    event.listen(table, "after_create", DDL(
-        "CREATE OR REPLACE FUNCTION hipfrac_audit_append_only() RETURNS trigger AS $$ "
-        f"BEGIN RAISE EXCEPTION '{APPEND_ONLY_MESSAGE}'; END; $$ LANGUAGE plpgsql").execute_if(
-        dialect="postgresql"))
-    event.listen(table, "after_create", DDL(
-        "CREATE TRIGGER audit_log_no_change BEFORE UPDATE OR DELETE ON audit_log "
-        "FOR EACH ROW EXECUTE FUNCTION hipfrac_audit_append_only()").execute_if(dialect="postgresql"))
-    event.listen(table, "after_create", DDL(
-        "CREATE TRIGGER audit_log_no_truncate BEFORE TRUNCATE ON audit_log "
-        "FOR EACH STATEMENT EXECUTE FUNCTION hipfrac_audit_append_only()").execute_if(dialect="postgresql"))
+    for dialect in AUDIT_TRIGGERS:
+        for stmt in audit_trigger_ddl(dialect):
+            event.listen(table, "after_create", DDL(stmt).execute_if(dialect=dialect))
 
 
 def metadata_for(version: int = SCHEMA_VERSION) -> MetaData:
-    """The tables of schema ``version`` (1, 2 or 3) as a fresh :class:`~sqlalchemy.MetaData`."""
-    if version not in (1, 2, 3):
-        raise ValueError(f"unknown store schema version {version}; expected 1, 2 or 3")
+    """The tables of schema ``version`` (1 to :data:`SCHEMA_VERSION`) as a fresh :class:`~sqlalchemy.MetaData`."""
+    if version not in range(1, SCHEMA_VERSION + 1):
+        raise ValueError(f"unknown store schema version {version}; expected 1 to {SCHEMA_VERSION}")
     md = MetaData()
     Table("schema_version", md,
           Column("version", Integer, primary_key=True, autoincrement=False),
@@ -153,16 +171,22 @@ def metadata_for(version: int = SCHEMA_VERSION) -> MetaData:
     if version >= 2:
         review.append(Column("comment", Text, nullable=True))
     Table("review_items", md, *review)
-    audit = Table("audit_log", md,
-                  Column("id", Integer, primary_key=True, autoincrement=True),
-                  Column("who", String(128), nullable=False),
-                  Column("at_utc", String(40), nullable=False),
-                  Column("what", String(200), nullable=False),
-                  Column("review_item_id", Integer, ForeignKey("review_items.id"), nullable=True),
-                  Column("automatic_value_json", Text, nullable=True),
-                  Column("new_value_json", Text, nullable=True),
-                  Column("software_version", String(40), nullable=False),
-                  Column("case_hash", String(_HASH), nullable=True))
+    audit_cols: list[Column] = [
+        Column("id", Integer, primary_key=True, autoincrement=True),
+        Column("who", String(128), nullable=False),
+        Column("at_utc", String(40), nullable=False),
+        Column("what", String(200), nullable=False),
+        Column("review_item_id", Integer, ForeignKey("review_items.id"), nullable=True),
+        Column("automatic_value_json", Text, nullable=True),
+        Column("new_value_json", Text, nullable=True),
+        Column("software_version", String(40), nullable=False),
+        Column("case_hash", String(_HASH), nullable=True),
+    ]
+    if version >= 4:  # nullable: the migration adds them to existing rows (ALTER TABLE cannot add NOT NULL)
+        audit_cols += [Column("os_user", String(128), nullable=True), Column("host", String(255), nullable=True),
+                       Column("prev_hash", String(_HASH), nullable=True),
+                       Column("row_hash", String(_HASH), nullable=True)]
+    audit = Table("audit_log", md, *audit_cols)
     _audit_triggers(audit)
     if version >= 2:
         Table("measurements", md,

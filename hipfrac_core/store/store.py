@@ -32,10 +32,13 @@ One :class:`Store` object over a SQLite file or a PostgreSQL database
 * **No silent overwrite.**  A review item carries a ``version``; a save
   names the version it opened and succeeds only if nobody saved since --
   otherwise :class:`ConflictError` names the other reviewer and the time.
-* **Append-only audit.**  Every review save writes one ``audit_log`` row in
-  the same transaction (who, UTC time, what, automatic value, new value,
-  software version, case hash); the database refuses to update or delete
-  audit rows (triggers, :mod:`.schema`).
+* **Append-only, tamper-evident audit.**  Every review save (and every
+  withdrawal of an assessment) writes one ``audit_log`` row in the same
+  transaction (who, the OS user and host, UTC time, what, automatic value,
+  new value, software version, case hash); the database refuses to update
+  or delete audit rows (triggers, :mod:`.schema`) and the rows form a hash
+  chain (:mod:`.audit`).  Opening a store whose chain or triggers are not
+  intact says so on stderr (one line, naming ``hipfrac qa verify``).
 * **Upgrades.**  Opening an older store applies :mod:`.migrations` (and
   logs it; from schema 2 the salt moves out of the database into the key
   file, pseudonyms unchanged); a newer store is refused.
@@ -53,6 +56,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import sys
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -65,9 +69,10 @@ from hipfrac_core.case import image_fingerprint
 from hipfrac_core.errors import ConflictError, InputError, StoreError
 from hipfrac_core.imaging.image import DXAImage
 from hipfrac_core.io_utils import to_jsonable
+from hipfrac_core.store import audit as al
 from hipfrac_core.store import keys as kf
 from hipfrac_core.store import migrations as mg
-from hipfrac_core.store.engine import DEFAULT_DB, make_engine, open_error
+from hipfrac_core.store.engine import DEFAULT_DB, make_engine, open_error, safe_name
 from hipfrac_core.store.records import (
     AuditEntry,
     ReviewItem,
@@ -104,6 +109,10 @@ class Store:
         The store's key file (``--key-file``); default ``HIPFRAC_KEY_FILE``,
         else ``<store_id>.key`` in the user's key folder (:mod:`.keys`).  A
         new store writes its key there (a named file that exists is used).
+    warn_audit : bool
+        Say on stderr (one line) when the audit log is not intact
+        (:func:`.audit.quick_check`); default True.  ``hipfrac qa verify``,
+        which reports the whole check itself, opens with False.
 
     Attributes
     ----------
@@ -113,6 +122,8 @@ class Store:
         Where the store's key file is expected.
     has_key : bool
         Whether the key was found (without it :meth:`patient_key` refuses).
+    audit_problem : :class:`.audit.Problem` or None
+        What the check on opening found wrong with the audit log (None: intact).
 
     Raises
     ------
@@ -128,7 +139,7 @@ class Store:
     """
 
     def __init__(self, db: str | os.PathLike = DEFAULT_DB, *, image_root: str | os.PathLike | None = None,
-                 upgrade: bool = True, key_file: str | os.PathLike | None = None):
+                 upgrade: bool = True, key_file: str | os.PathLike | None = None, warn_audit: bool = True):
         keys = kf.KeySource(key_file)
         keys.check_named()  # a named key file that cannot be used is refused before the store is touched
         self.engine = make_engine(db)
@@ -147,6 +158,11 @@ class Store:
         except BaseException:  # whatever else stops the open (a refusal or a bug): no connection left, re-raised
             self.engine.dispose()  # a refused or failed open leaves no connection behind
             raise
+        if warn_audit and self.audit_problem is not None:
+            # stderr, before the command prints anything: whoever reads an export or a queue sees it first
+            print(f"hipfrac: warning: the audit log of the case store {safe_name(db)!r} is not intact "
+                  f"({self.audit_problem.words()}); run `hipfrac qa verify --db {safe_name(db)}` for the whole check",
+                  file=sys.stderr, flush=True)
 
     def _open(self, upgrade: bool, keys: kf.KeySource) -> None:
         """Create, check or upgrade the schema (one transaction); then find the store's key."""
@@ -171,6 +187,7 @@ class Store:
                     self._audit(conn, who=SYSTEM_USER, what="schema upgraded",
                                 automatic={"schema_version": have}, new={"schema_version": done[-1]})
                 settings = mg.read_settings(conn)
+                self.audit_problem: al.Problem | None = None if have is None else al.quick_check(conn)
         except BaseException:
             keys.undo()  # a new store's key file goes with the store that was not created
             raise
@@ -393,15 +410,22 @@ class Store:
                 software_version=str(soft), visit_date=iso_date(visit_date, "visit_date"), created_utc=mg.utc_now()))
             return new_id(res)
 
-    def withdraw_assessment(self, assessment_id: int) -> None:
+    def withdraw_assessment(self, assessment_id: int, *, who: str = SYSTEM_USER) -> None:
         """Remove an assessment whose report could not be published (a visit never stands without its report).
 
         Assessments are the patient's history, not the audit log: only a
         caller undoing its own just-made :meth:`add_assessment` uses this.
+        The withdrawal is an audit row ("assessment withdrawn", the id and
+        case hash), written in the transaction that deletes.
         """
         t = self.tables["assessments"]
         with self.engine.begin() as conn:
+            chash = conn.execute(select(t.c.case_hash).where(t.c.id == int(assessment_id))).scalar_one_or_none()
+            if chash is None:
+                return  # nothing stored under that id: nothing withdrawn, nothing to record
             conn.execute(delete(t).where(t.c.id == int(assessment_id)))
+            self._audit(conn, who=who, what="assessment withdrawn", new={"assessment_id": int(assessment_id)},
+                        case_hash=chash)
 
     def history(self, patient_key: str) -> list[dict]:
         """A patient's assessments by visit date: id, visit date, case hash, FRIs, loads, neck aBMD."""
@@ -571,10 +595,9 @@ class Store:
     # -- audit log ----------------------------------------------------------------------
     def _audit(self, conn, *, who: str, what: str, automatic: Any = None, new: Any = None,
                review_item_id: int | None = None, case_hash: str | None = None, at: str | None = None) -> None:
-        conn.execute(insert(self.tables["audit_log"]).values(
-            who=who, at_utc=at or mg.utc_now(), what=what, review_item_id=review_item_id,
-            automatic_value_json=dumps(automatic), new_value_json=dumps(new), software_version=__version__,
-            case_hash=case_hash))
+        al.append(conn, {"who": who, "at_utc": at or mg.utc_now(), "what": what, "review_item_id": review_item_id,
+                         "automatic_value_json": dumps(automatic), "new_value_json": dumps(new),
+                         "software_version": __version__, "case_hash": case_hash})
 
     def record_audit(self, *, who: str, what: str, automatic: Any = None, new: Any = None,
                      case_hash: str | None = None) -> None:
@@ -592,4 +615,10 @@ class Store:
             return [AuditEntry(id=int(r["id"]), who=r["who"], at_utc=r["at_utc"], what=r["what"],
                                review_item_id=r["review_item_id"], automatic_value=loads(r["automatic_value_json"]),
                                new_value=loads(r["new_value_json"]), software_version=r["software_version"],
-                               case_hash=r["case_hash"]) for r in conn.execute(q).mappings()]
+                               case_hash=r["case_hash"], os_user=r["os_user"], host=r["host"])
+                    for r in conn.execute(q).mappings()]
+
+    def verify_audit(self) -> list[al.Problem]:
+        """The whole check of the audit log (:func:`.audit.verify`): every problem, first row first; [] when whole."""
+        with self.engine.connect() as conn:
+            return al.verify(conn)

@@ -22,6 +22,7 @@ from hipfrac_core.errors import StoreError
 from hipfrac_core.store import SCHEMA_VERSION, Store
 from hipfrac_core.store import keys as kf
 from hipfrac_core.store import migrations as mg
+from hipfrac_core.store.audit import HEAD_KEY
 from hipfrac_core.store.engine import make_engine
 from hipfrac_core.store.schema import metadata_for
 
@@ -103,7 +104,7 @@ def test_a_new_store_keeps_its_key_in_a_0600_file_and_no_byte_of_it_in_the_datab
         assert len(key_hex) == 64 and s.patient_key(PATIENTS[0]) == kf.pseudonym(bytes.fromhex(key_hex), PATIENTS[0])
         rows = _rows(s.engine)
         with s.engine.connect() as c:
-            assert set(mg.read_settings(c)) == {mg.STORE_ID_KEY, mg.KEY_CHECK_KEY}  # no salt row
+            assert set(mg.read_settings(c)) == {mg.STORE_ID_KEY, mg.KEY_CHECK_KEY, HEAD_KEY}  # no salt row
     assert key_hex not in repr(rows).lower()
     raw = _raw_bytes(db)
     assert bytes.fromhex(key_hex) not in raw and key_hex.encode() not in raw.lower()
@@ -288,16 +289,16 @@ def test_an_old_store_moves_its_salt_to_a_key_file_and_keeps_every_pseudonym(db,
     salt = _old_store(db)
     old_keys = {pid: _old_pseudonym(salt, pid) for pid in PATIENTS}
     with Store(db) as s:
-        assert s.schema_version == SCHEMA_VERSION == 3 and s.has_key
+        assert s.schema_version == SCHEMA_VERSION >= 3 and s.has_key
         assert stat.S_IMODE(s.key_path.stat().st_mode) == 0o600 and s.key_path.parent == key_dir
         assert s.key_path.read_text().strip() == salt  # the same key, moved
         for pid, key in old_keys.items():
             assert s.patient_key(pid) == key and len(s.history(key)) == 1
         with s.engine.connect() as c:
             settings = mg.read_settings(c)
-        assert mg.SALT_KEY not in settings and set(settings) == {mg.STORE_ID_KEY, mg.KEY_CHECK_KEY}
+        assert mg.SALT_KEY not in settings and set(settings) == {mg.STORE_ID_KEY, mg.KEY_CHECK_KEY, HEAD_KEY}
         upgraded = [a for a in s.audit_log() if a.what == "schema upgraded"]
-        assert [(a.automatic_value, a.new_value) for a in upgraded] == [({"schema_version": 2}, {"schema_version": 3})]
+        assert [(a.automatic_value, a.new_value) for a in upgraded] == [({"schema_version": 2}, {"schema_version": SCHEMA_VERSION})]
         rows = _rows(s.engine)
         raw = _raw_bytes(db)  # while the store is open: the old page must not wait in the file for a checkpoint
     assert salt not in repr(rows) and _brute_force(rows) == set()
@@ -317,7 +318,7 @@ def test_a_v1_store_is_migrated_through_v2_to_v3(tmp_path, key_dir):
         salt = mg.read_settings(c)[mg.SALT_KEY]
     eng.dispose()
     with Store(db) as s:
-        assert s.schema_version == 3 and s.patient_key("0042") == _old_pseudonym(salt, "0042")
+        assert s.schema_version == SCHEMA_VERSION and s.patient_key("0042") == _old_pseudonym(salt, "0042")
 
 
 def test_a_migration_whose_key_cannot_be_written_changes_nothing(tmp_path, monkeypatch):

@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 
 from hipfrac_core.cli import main as hipfrac
-from hipfrac_core.store import Store
+from hipfrac_core.store import SCHEMA_VERSION, Store
 from hipfrac_core.store import keys as kf
 
 ASSETS = Path(__file__).resolve().parents[2] / "assets" / "demo"
@@ -40,7 +40,7 @@ def test_assess_history_and_qa_use_the_key_file_they_are_given(tmp_path, capsys)
     assert [i["patient"] for i in json.loads(capsys.readouterr().out)["items"]] == [filed["patient_key"]]
     assert hipfrac(["qa", "status", "--db", str(db), "--json"]) == 0
     status = json.loads(capsys.readouterr().out)
-    assert (status["schema_version"], status["key_found"]) == (3, False)  # the key is in --key-file, not the folder
+    assert (status["schema_version"], status["key_found"]) == (SCHEMA_VERSION, False)  # the key is in --key-file, not the folder
     assert status["key_file"] == str(kf.key_folder() / f"{status['store_id']}.key")
     assert key.read_text().strip() not in json.dumps(status)
     assert hipfrac(["history", filed["patient_key"], "--db", str(db), "--json"]) == 0
