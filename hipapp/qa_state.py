@@ -18,10 +18,13 @@ Decisions (what the cohort runner and the other front ends read back):
 * ``undo()`` undoes this session's last decision through
   :meth:`Store.undo_review` (itself an audit row, ``"undo: <status>"``).
 
-Each save names the item's version as opened; if another reviewer saved it
-meanwhile the store refuses (:class:`~hipfrac_core.errors.ConflictError`),
-nothing is written, :attr:`ReviewSession.message` carries the store's words
-(who and when) and the item is reopened to show their decision.
+Each decision is the reviewer's own (double reading,
+:mod:`hipfrac_core.store.decisions`): another reviewer's save meanwhile is
+not replaced, and readers who disagree make the item "readers disagree:
+needs adjudication".  A save older than the reviewer's own last save of
+the item (another window of theirs) is refused
+(:class:`~hipfrac_core.errors.ConflictError`): nothing is written,
+:attr:`ReviewSession.message` says when, and the item is reopened.
 
 Patients are shown by the store's pseudonymous patient key only.
 """
@@ -46,10 +49,11 @@ from .state import AppState, internal_error, refusal_text
 __all__ = ["ReviewSession", "STATUS_WORDS", "STATUS_FILTERS", "flag_words", "store_label", "utc_words"]
 
 #: A review status in the reviewer's words (the store's keys stay out of the GUI).
-STATUS_WORDS = {"open": "to review", "accepted": "accepted", "corrected": "corrected", "rejected": "rejected"}
+STATUS_WORDS = {"open": "to review", "accepted": "accepted", "corrected": "corrected", "rejected": "rejected",
+                "disputed": "readers disagree: needs adjudication"}
 #: The status filter's choices: label -> status (None: every status).
 STATUS_FILTERS = {"All": None, "To review": "open", "Accepted": "accepted", "Corrected": "corrected",
-                  "Rejected": "rejected"}
+                  "Rejected": "rejected", "Readers disagree": "disputed"}
 #: QA flag codes (hipfrac_core.qa.flags) in words, for the filter and the queue.
 FLAG_WORDS = {
     "failed": "segmentation failed",
@@ -271,9 +275,11 @@ class ReviewSession(param.Parameterized):
         mine = self._done[-1]
         try:
             now = self.store.open_review(mine.id)
-            if now.version != mine.version:
-                self._say(f"cannot undo: review item {now.id} was saved by {now.reviewer} at "
-                          f"{utc_words(now.updated_utc)} after your decision; nothing was changed", "danger")
+            own = [d for d in self.store.reader_decisions(mine.id) if d["reviewer"] == self.reviewer
+                   and d["role"] == "reader"]
+            if own and own[-1]["item_version"] != mine.version:  # other readers' saves do not touch this decision
+                self._say(f"cannot undo: you saved review item {now.id} again at {utc_words(own[-1]['updated_utc'])} "
+                          "(in another window) after this decision; nothing was changed", "danger")
                 self._done.pop()
                 return False
             restored = self.store.undo_review(now, reviewer=self.reviewer)
@@ -302,12 +308,12 @@ class ReviewSession(param.Parameterized):
             return False
         try:
             saved = self.store.save_review(item, reviewer=self.reviewer, status=status, value=value, comment=comment)
-        except ConflictError as exc:  # someone saved it meanwhile: nothing written, show whose decision it is
+        except ConflictError as exc:  # this reviewer saved it since (another window): nothing written, reopened
             self.refresh(keep=item.id)
             self.open(self.index)
-            self._say(f"review item {exc.item_id} was saved by {exc.other_reviewer or 'another reviewer'} at "
-                      f"{utc_words(exc.other_time_utc)} after you opened it; nothing was saved. It is reopened "
-                      "with their decision shown: decide again to replace it", "danger")
+            self._say(f"review item {exc.item_id} was saved by you ({exc.other_reviewer}) at "
+                      f"{utc_words(exc.other_time_utc)} after you opened it here (another window?); nothing was "
+                      "saved. It is reopened: decide again to replace your decision", "danger")
             return False
         except HipfracError as exc:
             self._say(refusal_text(exc), "danger")
@@ -318,7 +324,10 @@ class ReviewSession(param.Parameterized):
         self.refresh(keep=saved.id)  # an item the filters now hide gives way to the next one
         if self.item is not None and self.item.id == saved.id and self.index < len(self.items) - 1:
             self.open(self.index + 1)  # on to the next scan
-        self._say(f"review item {saved.id} {words}{why_not}", "warning" if why_not else "success")
+        if saved.status == "disputed":  # the decision is kept; the item now waits for an adjudicator
+            words += "; another reader decided otherwise, so the scan now needs adjudication"
+        self._say(f"review item {saved.id} {words}{why_not}", "warning" if why_not or saved.status == "disputed"
+                  else "success")
         return True
 
     def _record_measurements(self, saved: ReviewItem, value) -> str:

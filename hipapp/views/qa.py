@@ -32,7 +32,8 @@ __all__ = ["QAView", "KeyShortcuts", "QUEUE_ROWS"]
 QUEUE_ROWS = 12
 MESSAGE_COLOURS = {"info": ("#0c5460", "#d1ecf1"), "success": ("#155724", "#d4edda"),
                    "warning": ("#856404", "#fff3cd"), "danger": ("#721c24", "#f8d7da")}
-BADGE_COLOURS = {"open": "#6c757d", "accepted": "#2e7d32", "corrected": "#1565c0", "rejected": "#c62828"}
+BADGE_COLOURS = {"open": "#6c757d", "accepted": "#2e7d32", "corrected": "#1565c0", "rejected": "#c62828",
+                 "disputed": "#e65100"}
 
 
 class KeyShortcuts(pn.reactive.ReactiveHTML):

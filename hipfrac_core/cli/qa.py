@@ -30,8 +30,11 @@ key, needed only where a patient key is derived from a Patient ID -- and
     circle off the head -- is refused with one line (exit 2) and nothing is
     saved, as is a correction whose image is not found (it cannot be checked);
     ``--version V`` is the version the reviewer opened (default: the
-    item's version now) -- a version another reviewer saved since is
-    refused with who and when (exit 2).  An accept or a correction also
+    item's version now) -- a version older than the reviewer's *own* last
+    save is refused with when (exit 2).  Double reading: each reviewer's
+    decision is kept as theirs; readers who disagree make the item
+    ``disputed`` until ``--adjudicate`` (an adjudicator's decision) settles
+    it (:mod:`hipfrac_core.store.decisions`).  An accept or a correction also
     records what it measures (:mod:`hipfrac_core.qa.measure`) when the
     scan's image is found under ``--image-root DIR`` (default: the current
     folder); when an accept's is not, the accept is still saved and one
@@ -108,7 +111,8 @@ def register(sub) -> None:
     q.add_argument("--image-root", default=None, metavar="DIR",
                    help="store each scan's path relative to DIR (so reviews can find the images later); "
                         "default: no path is stored (a file name can hold a patient's name)")
-    q.add_argument("--status", default="open", help="open (default), accepted, corrected, rejected or all")
+    q.add_argument("--status", default="open",
+                   help="open (default), accepted, corrected, rejected, disputed or all")
     q.add_argument("--limit", type=int, default=20, help="at most this many items (a whole number >= 1; default 20)")
     q.add_argument("--show-patient-ids", action="store_true",
                    help="with --json and a manifest: also print each row's manifest patient_id (default: only the "
@@ -129,6 +133,8 @@ def register(sub) -> None:
     r.add_argument("--version", type=int, default=None,
                    help="the item's version when you opened it (default: its version now)")
     r.add_argument("--comment", default=None)
+    r.add_argument("--adjudicate", action="store_true",
+                   help="decide a disputed item as its adjudicator (the item's decision is then yours)")
     r.add_argument("--image-root", default=".", metavar="DIR",
                    help="folder the scan paths in the store are relative to (default: the current folder)")
     r.add_argument("--neck-abmd", type=positive_number("g/cm^2"), default=None, metavar="G",
@@ -212,11 +218,11 @@ def run_queue(args: argparse.Namespace) -> int:
     import sys
 
     from hipfrac_core.errors import InputError
-    from hipfrac_core.store import REVIEW_STATUSES
+    from hipfrac_core.store import ITEM_STATUSES
 
     # refused before the store is opened: a typo must not look like an empty queue
-    if args.status not in (*REVIEW_STATUSES, "all"):
-        raise InputError(f"--status must be one of {', '.join(REVIEW_STATUSES)} or all, got {args.status!r}")
+    if args.status not in (*ITEM_STATUSES, "all"):
+        raise InputError(f"--status must be one of {', '.join(ITEM_STATUSES)} or all, got {args.status!r}")
     if args.limit < 1:
         raise InputError(f"--limit must be a whole number >= 1 (items to list), got {args.limit}")
     status = None if args.status == "all" else args.status
@@ -291,7 +297,8 @@ def run_review(args: argparse.Namespace) -> int:
         # nothing is saved, so every correction in the store is one `hipfrac cohort --db` can use
         checked = (check_correction(store, now, value, image_root=args.image_root, neck_abmd_g_cm2=args.neck_abmd)
                    if status in MEASURED_STATUSES else None)
-        saved = store.save_review(opened, reviewer=args.reviewer, status=status, value=value, comment=comment)
+        saved = store.save_review(opened, reviewer=args.reviewer, status=status, value=value, comment=comment,
+                                  adjudicate=args.adjudicate, basis="read" if args.version is None else "given")
         got, why = record_review_measurements(store, saved, reviewer=args.reviewer, status=status, value=value,
                                               image_root=args.image_root, neck_abmd_g_cm2=args.neck_abmd,
                                               measured=checked)
@@ -300,7 +307,9 @@ def run_review(args: argparse.Namespace) -> int:
     if args.json:
         emit_json({"ok": True, "item": saved.to_dict(), "measurements": got, "measurements_skipped": why})
     else:
-        print(f"review item {saved.id} saved as {saved.status} by {saved.reviewer} (version {saved.version})")
+        who = "adjudication" if args.adjudicate else "decision"
+        print(f"review item {saved.id}: {args.reviewer}'s {who} ({status}) saved; the item is {saved.status} "
+              f"(version {saved.version})")
     return 0
 
 

@@ -14,7 +14,11 @@ of the hip file's bytes) and turns it into a :class:`ReviewDecision`:
     the automatic segmentation;
 ``rejected``
     the patient is not assessed; :meth:`ReviewDecision.rejection_reason`
-    says who rejected it, when, and why.
+    says who rejected it, when, and why;
+``disputed``
+    two readers disagree (:mod:`hipfrac_core.store.decisions`): the patient
+    is not assessed until an adjudicator decides (``hipfrac qa review ITEM
+    --adjudicate``), and the reason names the readers and their decisions.
 
 The decision is part of the row's identity (:class:`RowCase`): the
 corrections through the row's :class:`~hipfrac_core.case.CaseInputs`
@@ -50,7 +54,7 @@ __all__ = ["ReviewDecision", "RowCase", "open_store", "row_decision", "reviewed_
 #: Key of the row's case inputs that holds the review status (absent: automatic segmentation, not reviewed).
 REVIEW_PART = "qa_review"
 #: Statuses that enter the case inputs ("open" is the automatic segmentation, as no review).
-_DECIDED = ("accepted", "corrected", "rejected")
+_DECIDED = ("accepted", "corrected", "rejected", "disputed")
 
 
 def _kinds() -> tuple[str, ...]:
@@ -93,7 +97,12 @@ class ReviewDecision:
 
     @property
     def rejected(self) -> bool:
-        return self.status == "rejected"
+        """Whether the row is not assessed: rejected, or disputed until an adjudicator decides."""
+        return self.status in ("rejected", "disputed")
+
+    @property
+    def disputed(self) -> bool:
+        return self.status == "disputed"
 
     def corrections(self) -> tuple[Correction, ...]:
         """The corrections to assess with: the value of a ``corrected`` review, in :data:`CORRECTION_KINDS` order.
@@ -122,8 +131,15 @@ class ReviewDecision:
         return tuple(out)
 
     def rejection_reason(self) -> str:
-        """"segmentation rejected by <reviewer> at <time> UTC: <comment>" (for the patient's result)."""
+        """"segmentation rejected by <reviewer> at <time> UTC: <comment>" (for the patient's result).
+
+        A disputed item: "segmentation disputed (<readers' decisions>): not
+        assessed until an adjudicator decides ..." instead.
+        """
         when = _utc_text(self.updated_utc)
+        if self.disputed:
+            return (f"segmentation disputed ({self.comment or 'readers disagree'}, last at {when} UTC): not "
+                    f"assessed until an adjudicator decides (`hipfrac qa review {self.item} --adjudicate`)")
         text = f"segmentation rejected by {self.reviewer or 'an unnamed reviewer'} at {when} UTC"
         return f"{text}: {self.comment}" if self.comment else f"{text} (no comment)"
 

@@ -89,13 +89,13 @@ def os_identity() -> tuple[str | None, str | None]:
     return user, host
 
 
-def canonical(fields: Mapping[str, Any]) -> bytes:
+def canonical(fields: Any) -> bytes:
     """The bytes a row's hash covers: :data:`CHAIN_FIELDS` of ``fields`` as sorted, compact UTF-8 JSON."""
     return json.dumps({k: fields.get(k) for k in CHAIN_FIELDS}, sort_keys=True, separators=(",", ":"),
                       ensure_ascii=False).encode("utf-8")
 
 
-def row_hash(prev_hash: str, fields: Mapping[str, Any]) -> str:
+def row_hash(prev_hash: str, fields: Any) -> str:
     """``sha256(prev_hash || canonical(fields))`` as hex."""
     return hashlib.sha256(prev_hash.encode("ascii") + canonical(fields)).hexdigest()
 
@@ -184,7 +184,7 @@ def missing_triggers(conn: Connection) -> list[Problem]:
             for name in expected if not have.get(name)]
 
 
-def _head_problem(head: dict | None, last: Mapping[str, Any] | None) -> Problem | None:
+def _head_problem(head: dict | None, last: Any) -> Problem | None:
     """Whether the table ends where the chain's head says (rows deleted in the middle break a link instead)."""
     if head is None:
         return Problem(None, "head missing", "the settings table holds no audit chain head (it was deleted)")

@@ -30,6 +30,11 @@ Migrations
     head written to ``settings``.  The append-only triggers are dropped for
     that one rewrite and created again in the same transaction.  Keys and
     pseudonyms are untouched.
+4 -> 5
+    double reading (:mod:`.decisions`): the ``review_decisions`` table; the
+    decision each decided item holds becomes its reviewer's own row (role
+    ``reader``), so a second reader's decision is compared with it, never
+    written over it.
 """
 from __future__ import annotations
 
@@ -133,6 +138,18 @@ def _v3_to_v4(conn: Connection, keys: kf.KeySource) -> None:
     audit.rechain(conn)
 
 
+def _v4_to_v5(conn: Connection, keys: kf.KeySource) -> None:
+    md = metadata_for(5)
+    ri, rd = md.tables["review_items"], md.tables["review_decisions"]
+    rd.create(conn)
+    rows = conn.execute(select(ri).where(ri.c.status != "open", ri.c.reviewer.is_not(None))).mappings().all()
+    if rows:
+        conn.execute(insert(rd), [{"review_item_id": r["id"], "reviewer": r["reviewer"], "role": "reader",
+                                   "status": r["status"], "value_json": r["value_json"], "comment": r["comment"],
+                                   "item_version": r["version"], "updated_utc": r["updated_utc"] or utc_now()}
+                                  for r in rows])
+
+
 def scrub_moved_salt(engine: Engine) -> None:
     """After the 2 -> 3 migration committed: leave no copy of the deleted salt in the database's files.
 
@@ -163,7 +180,8 @@ def scrub_moved_salt(engine: Engine) -> None:
 
 
 #: target version -> the function that brings a store of the version before to it (with the store's key source).
-MIGRATIONS: dict[int, Callable[[Connection, kf.KeySource], None]] = {2: _v1_to_v2, 3: _v2_to_v3, 4: _v3_to_v4}
+MIGRATIONS: dict[int, Callable[[Connection, kf.KeySource], None]] = {2: _v1_to_v2, 3: _v2_to_v3, 4: _v3_to_v4,
+                                                                 5: _v4_to_v5}
 
 
 def upgrade(conn: Connection, target: int = SCHEMA_VERSION, *, keys: kf.KeySource | None = None) -> list[int]:

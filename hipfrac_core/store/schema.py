@@ -36,7 +36,12 @@ holds changed (:mod:`.migrations`).  Version 4 makes the audit log
 tamper-evident (:mod:`.audit`): each row also holds the OS user and host
 that wrote it (``os_user``, ``host``: beside the free-text reviewer name in
 ``who``, which anyone can type) and a hash chain (``prev_hash``,
-``row_hash``); ``settings`` holds the chain's head.
+``row_hash``); ``settings`` holds the chain's head.  Version 5 adds
+``review_decisions`` (double reading, :mod:`.decisions`): each reader's
+own decision on an item (one row per item, reviewer and role -- ``reader``
+or ``adjudicator``), with the item version it was saved as;
+``review_items`` then holds the item's *effective* decision, which may be
+``disputed``.
 
 Times are ISO 8601 UTC strings (``2026-12-15T20:47:29.123456+00:00``): the
 same text on both engines, sortable, and never converted to local time.
@@ -63,14 +68,16 @@ from sqlalchemy import (
     event,
 )
 
-__all__ = ["SCHEMA_VERSION", "REVIEW_STATUSES", "metadata_for", "APPEND_ONLY_MESSAGE", "AUDIT_TRIGGERS",
+__all__ = ["SCHEMA_VERSION", "REVIEW_STATUSES", "ITEM_STATUSES", "metadata_for", "APPEND_ONLY_MESSAGE", "AUDIT_TRIGGERS",
            "audit_trigger_ddl"]
 
 #: The schema version this hipfrac writes (older stores are upgraded by :mod:`.migrations`).
-SCHEMA_VERSION = 4
+SCHEMA_VERSION = 5
 
-#: Status of a review item.
+#: Status of a reviewer's decision (and of a review item decided by one reader or by readers who agree).
 REVIEW_STATUSES = ("open", "accepted", "corrected", "rejected")
+#: Status of a review item: a decision's, or "disputed" (readers disagree; an adjudicator decides).
+ITEM_STATUSES = (*REVIEW_STATUSES, "disputed")
 
 #: What the append-only triggers say.
 APPEND_ONLY_MESSAGE = "audit_log is append-only: rows can never be updated or deleted"
@@ -197,4 +204,16 @@ def metadata_for(version: int = SCHEMA_VERSION) -> MetaData:
               Column("value", Float, nullable=False),
               Column("at_utc", String(40), nullable=False),
               Index("ix_measurements_quantity", "quantity"))
+    if version >= 5:
+        Table("review_decisions", md,
+              Column("id", Integer, primary_key=True, autoincrement=True),
+              Column("review_item_id", Integer, ForeignKey("review_items.id"), nullable=False),
+              Column("reviewer", String(128), nullable=False),
+              Column("role", String(20), nullable=False),
+              Column("status", String(20), nullable=False),
+              Column("value_json", Text, nullable=True),
+              Column("comment", Text, nullable=True),
+              Column("item_version", Integer, nullable=False),
+              Column("updated_utc", String(40), nullable=False),
+              UniqueConstraint("review_item_id", "reviewer", "role", name="uq_review_decisions_reader"))
     return md

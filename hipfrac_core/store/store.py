@@ -503,67 +503,74 @@ class Store:
         return automatic_of(g)
 
     def save_review(self, item: ReviewItem, *, reviewer: str, status: str, value: Any = None,
-                    comment: str | None = None, what: str = "review saved") -> ReviewItem:
-        """Save a review of ``item`` as opened; write its audit row; return the item as saved.
+                    comment: str | None = None, what: str = "review saved", adjudicate: bool = False,
+                    basis: str = "opened") -> ReviewItem:
+        """Save ``reviewer``'s decision on ``item`` (as opened); write its audit row; return the item as saved.
+
+        The decision is the reviewer's own (:mod:`.decisions`): another
+        reader's is never replaced, and the item's status becomes the agreed
+        decision or ``disputed``.  ``adjudicate=True`` decides a disputed
+        item as its adjudicator.  ``basis`` words a refusal for how
+        ``item.version`` was obtained ("opened", "given", "read").
 
         Raises
         ------
         ConflictError
-            Someone saved the item since ``item`` was opened (the message
-            names them and the time); nothing is written.
+            The reviewer saved the item since the version ``item`` names
+            (another window or process of theirs; the message says when);
+            nothing is written.
+        InputError
+            ``adjudicate`` on an item that is not disputed.
         """
+        from hipfrac_core.store import decisions as dd
+
         if status not in REVIEW_STATUSES:
             raise InputError(f"status must be one of {', '.join(REVIEW_STATUSES)}, got {status!r}")
         if not str(reviewer).strip():
             raise InputError("a review needs the reviewer's name")
-        ri, seg = self.tables["review_items"], self.tables["segmentations"]
-        now = mg.utc_now()
-        with self.engine.begin() as conn:
-            res = conn.execute(update(ri).where(ri.c.id == item.id, ri.c.version == item.version).values(
-                version=item.version + 1, status=status, reviewer=reviewer, updated_utc=now,
-                value_json=dumps(value), comment=comment))
-            if res.rowcount != 1:
-                cur = conn.execute(select(ri.c.reviewer, ri.c.updated_utc, ri.c.version)
-                                   .where(ri.c.id == item.id)).first()
-                if cur is None:
-                    raise StoreError(f"no review item {item.id} in the store")
-                raise ConflictError(
-                    f"review item {item.id} was saved by {cur.reviewer} at {cur.updated_utc} UTC after you "
-                    f"opened it (your version {item.version}, now {cur.version}); nothing was saved -- reopen "
-                    "the item to see their changes", item_id=item.id, other_reviewer=cur.reviewer,
-                    other_time_utc=cur.updated_utc, current_version=int(cur.version))
-            g = loads(conn.execute(select(seg.c.geometry_json).where(seg.c.id == item.segmentation_id))
-                       .scalar_one())
-            self._audit(conn, who=reviewer, what=f"{what}: {status}", review_item_id=item.id,
-                        automatic=automatic_of(g), new=value, case_hash=item.case_hash, at=now)
+        dd.save(self, item, reviewer=reviewer, status=status, value=value, comment=comment, what=what,
+                now=mg.utc_now(), adjudicate=adjudicate, basis=basis)
         return self.open_review(item.id)
 
+    def reader_decisions(self, item_id: int) -> list[dict]:
+        """Each reviewer's own decision on an item, first saved first: reviewer, role, status, value, comment,
+        item_version, updated_utc."""
+        t = self.tables["review_decisions"]
+        with self.engine.connect() as conn:
+            rows = conn.execute(select(t).where(t.c.review_item_id == item_id).order_by(t.c.id)).mappings().all()
+        return [{"reviewer": r["reviewer"], "role": r["role"], "status": r["status"], "value": loads(r["value_json"]),
+                 "comment": r["comment"], "item_version": int(r["item_version"]), "updated_utc": r["updated_utc"]}
+                for r in rows]
+
     def decisions(self, item_id: int) -> list[tuple[str, Any, str]]:
-        """The decisions in force on an item, oldest first: (status, value, reviewer).
+        """The readers' decisions in force on an item, oldest first: (status, value, reviewer).
 
         Read from the audit log: every save pushes its decision, every
-        :meth:`undo_review` pops the newest one.
+        :meth:`undo_review` pops the newest decision *of the reviewer who
+        undoes* (one reader's undo never removes another's).  Adjudications
+        are not readers' decisions and are left out.
         """
         stack: list[tuple[str, Any, str]] = []
         for a in self.audit_log(review_item_id=item_id):
             kind, _, status = a.what.rpartition(": ")
             if kind == UNDO_WHAT:
-                if stack:
-                    stack.pop()
-            elif status in REVIEW_STATUSES:
+                mine = [k for k, d in enumerate(stack) if d[2] == a.who]
+                if mine:
+                    del stack[mine[-1]]
+            elif kind != "adjudicated" and status in REVIEW_STATUSES:
                 stack.append((status, a.new_value, a.who))
         return stack
 
     def undo_review(self, item: ReviewItem, *, reviewer: str) -> ReviewItem:
-        """Undo the newest decision on ``item`` (as opened): the one before it, or "open", is restored.
+        """Undo ``reviewer``'s newest decision on ``item`` (as opened): their one before it, or "open", is restored.
 
         The undo is itself an audit row (``what`` = "undo: <restored status>");
-        nothing is deleted.  Raises :class:`InputError` when there is nothing
-        to undo and :class:`ConflictError` as :meth:`save_review`.
+        nothing is deleted.  Raises :class:`InputError` when the reviewer has
+        nothing to undo and :class:`ConflictError` as :meth:`save_review`.
         """
-        stack = self.decisions(item.id)
+        stack = [d for d in self.decisions(item.id) if d[2] == reviewer]
         if not stack:
-            raise InputError(f"review item {item.id} has no decision to undo")
+            raise InputError(f"review item {item.id} has no decision to undo by {reviewer}")
         status, value, _ = stack[-2] if len(stack) > 1 else ("open", None, None)
         return self.save_review(item, reviewer=reviewer, status=status, value=value, what=UNDO_WHAT)
 

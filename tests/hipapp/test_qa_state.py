@@ -107,23 +107,34 @@ def test_undo_with_nothing_done_says_so(session):
     assert session.message == "nothing to undo: you have made no decision in this session"
 
 
-def test_conflict_names_the_other_reviewer_and_overwrites_nothing(session):
+def test_another_readers_save_meanwhile_is_kept_beside_this_one(session):
     item = session.item
     other = Store(session.store.engine.url.database)
     try:
         other.save_review(other.open_review(item.id), reviewer="bob", status="rejected", comment="blurred")
     finally:
         other.close()
-    assert not session.accept()
-    assert session.message.startswith(f"review item {item.id} was saved by bob at 20")
-    assert "UTC after you opened it; nothing was saved" in session.message
-    assert session.message_kind == "danger"
+    assert session.accept()  # bob's save is not this reviewer's: nothing to refuse, nothing overwritten
+    assert "needs adjudication" in session.message and session.message_kind == "warning"
     now = session.store.open_review(item.id)
-    assert (now.status, now.reviewer, now.comment) == ("rejected", "bob", "blurred")
-    assert whats(session.store, item.id) == [("bob", "review saved: rejected")]
-    # the item was reopened: a second, deliberate decision is the reviewer's own
-    assert session.item.version == now.version and session.item.status == "rejected"
+    assert now.status == "disputed"
+    assert {d["reviewer"]: d["status"] for d in session.store.reader_decisions(item.id)} == {
+        "bob": "rejected", session.reviewer: "accepted"}
+    assert whats(session.store, item.id) == [("bob", "review saved: rejected"),
+                                             (session.reviewer, "review saved: accepted")]
 
+
+def test_a_stale_save_of_ones_own_decision_is_refused(session):
+    item = session.item
+    other = Store(session.store.engine.url.database)
+    try:  # the same reviewer, in another window
+        other.save_review(other.open_review(item.id), reviewer=session.reviewer, status="rejected", comment="x")
+    finally:
+        other.close()
+    assert not session.accept()
+    assert f"saved by you ({session.reviewer})" in session.message and "nothing was saved" in session.message
+    assert session.message_kind == "danger"
+    assert session.store.open_review(item.id).status == "rejected"
 
 def test_filters_by_status_and_flag(session):
     first = session.item.id

@@ -56,9 +56,14 @@ def test_qa_workflow(scans, tmp_path, capsys):
     assert r["item"]["version"] == first["version"] + 1 and r["item"]["status"] == "corrected"
     assert r["item"]["value"] == {"head_circle": [100.0, 90.0, 44.0]}
     assert r["measurements"]["head_radius_mm"] == pytest.approx(22.0)  # 44 px at 0.5 mm
-    # a second reviewer who opened the version dr.a replaced is refused, with who and when
+    # a second reader who opened the item before dr.a saved keeps their own decision beside dr.a's: they
+    # disagree (an accept keeps the automatic circle), so the item is disputed
+    code, r = _run(["qa", "review", str(first["id"]), "--db", db, "--reviewer", "dr.b", "--accept",
+                    "--version", str(first["version"]), "--json"], capsys)
+    assert r["item"]["status"] == "disputed"
+    # but dr.a re-saving from the version before their own save is refused, with when
     with pytest.raises(ConflictError, match="dr.a"):
-        _run(["qa", "review", str(first["id"]), "--db", db, "--reviewer", "dr.b", "--accept",
+        _run(["qa", "review", str(first["id"]), "--db", db, "--reviewer", "dr.a", "--accept",
               "--version", str(first["version"])], capsys)
     # without an image root the decision is saved and the skipped measurements are said on one line
     code, r = _run(["qa", "review", str(second["id"]), "--db", db, "--reviewer", "dr.b",
@@ -75,11 +80,11 @@ def test_qa_workflow(scans, tmp_path, capsys):
     assert r["item"]["value"] == {"neck_region": [[80.0, 120.0], [130.0, 150.0]]}
     assert r["measurements"]["neck_width_mm"] > 0 and r["measurements_skipped"] is None
     code, st = _run(["qa", "status", "--db", db, "--json"], capsys)
-    assert st["by_status"] == {"corrected": 2, "rejected": 1}
+    assert st["by_status"] == {"disputed": 1, "corrected": 1, "rejected": 1}  # dr.a and dr.b disagree on the first
     flags = [i["flags"] for i in q["items"]]
     for code_ in {c for f in flags for c in f}:
         assert st["by_flag"][code_] == sum(code_ in f for f in flags)
-    assert st["unflagged"] == sum(not f for f in flags) and st["audit_rows"] == 3
+    assert st["unflagged"] == sum(not f for f in flags) and st["audit_rows"] == 4
     out = tmp_path / "export"
     _run(["qa", "export", "--out", str(out), "--db", db], capsys)
     assert sorted(p.name for p in out.iterdir()) == ["audit_log.csv", "decisions.csv"]
@@ -87,14 +92,13 @@ def test_qa_workflow(scans, tmp_path, capsys):
     assert {oct(p.stat().st_mode & 0o777) for p in out.iterdir()} == {oct(0o600)}
     with open(out / "decisions.csv", newline="") as f:
         rows = {int(r["id"]): r for r in csv.DictReader(f)}
-    assert rows[first["id"]]["reviewer"] == "dr.a" and json.loads(rows[first["id"]]["value"]) == {
-        "head_circle": [100.0, 90.0, 44.0]}
+    assert (rows[first["id"]]["status"], rows[first["id"]]["reviewer"]) == ("disputed", "dr.a, dr.b")
     assert rows[second["id"]]["status"] == "rejected" and rows[second["id"]]["comment"] == "motion blur"
     assert all(len(r["scan_sha256"]) == 64 and r["patient_key"].startswith("hmac-") for r in rows.values())
     with open(out / "audit_log.csv", newline="") as f:
         audit = list(csv.DictReader(f))
-    assert [a["who"] for a in audit] == ["dr.a", "dr.b", "dr.b"]
-    assert _run(["qa", "status", "--db", db, "--json"], capsys)[1]["audit_rows"] == 4  # the export is logged
+    assert [a["who"] for a in audit] == ["dr.a", "dr.b", "dr.b", "dr.b"]
+    assert _run(["qa", "status", "--db", db, "--json"], capsys)[1]["audit_rows"] == 5  # the export is logged
     _run(["qa", "export", "--out", str(out), "--db", db], capsys)  # an earlier export may be replaced ...
     with open(out / "audit_log.csv", newline="") as f:
         assert [a["what"] for a in csv.DictReader(f)][-1] == "export"
@@ -212,7 +216,7 @@ def test_queue_json_names_manifest_patient_ids_only_when_asked(manifest, tmp_pat
 
 
 @pytest.mark.parametrize("argv, expect", [
-    (["--status", "bogus"], "--status must be one of open, accepted, corrected, rejected or all, got 'bogus'"),
+    (["--status", "bogus"], "--status must be one of open, accepted, corrected, rejected, disputed or all, got 'bogus'"),
     (["--status", "OPEN"], "got 'OPEN'"),
     (["--limit", "-1"], "--limit must be a whole number >= 1 (items to list), got -1"),
     (["--limit", "0"], "got 0"),
@@ -349,7 +353,7 @@ def test_agreement_ignores_measurements_without_decisions(tmp_path, capsys):
         _run(["qa", "agreement", "--db", db, "--json"], capsys)
 
 
-def test_a_stale_version_exits_2_naming_the_other_reviewer(tmp_path, capfd):
+def test_a_stale_version_of_ones_own_decision_exits_2_and_another_readers_is_kept(tmp_path, capfd):
     from hipfrac_core.cli import main
 
     db = str(tmp_path / "c.sqlite")
@@ -357,13 +361,16 @@ def test_a_stale_version_exits_2_naming_the_other_reviewer(tmp_path, capfd):
         scan = s.add_scan(s.add_patient("study-1"), "0" * 64, kind="hip")
         item = s.add_segmentation(scan, {"ok": True}, {"priority": 0.1})
     assert main(["qa", "review", str(item.id), "--db", db, "--reviewer", "dr.a", "--accept"]) == 0
-    capfd.readouterr()
     assert main(["qa", "review", str(item.id), "--db", db, "--reviewer", "dr.b", "--reject", "blurred",
+                 "--version", "1"]) == 0  # dr.a's save is not dr.b's: both kept, the item disputed
+    capfd.readouterr()
+    assert main(["qa", "review", str(item.id), "--db", db, "--reviewer", "dr.a", "--reject", "blurred",
                  "--version", "1"]) == 2
     err = capfd.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "dr.a" in err[0] and "UTC" in err[0]
+    assert len(err) == 1 and "dr.a" in err[0] and "UTC" in err[0] and "after you opened it" not in err[0]
     with Store(db) as s:
-        assert s.decisions(item.id) == [("accepted", None, "dr.a")]  # nothing of dr.b's was saved
+        assert s.decisions(item.id) == [("accepted", None, "dr.a"), ("rejected", None, "dr.b")]
+        assert s.open_review(item.id).status == "disputed"
 
 
 def test_measurements_are_skipped_for_a_file_that_is_not_the_scan(scans, tmp_path, capsys):

@@ -135,21 +135,24 @@ def test_newer_store_is_refused(db):
         Store(db)
 
 
-def test_stale_save_is_a_conflict_naming_the_other_reviewer(db):
+def test_a_stale_save_of_ones_own_decision_is_a_conflict_and_another_readers_is_kept(db):
     with Store(db) as s:
         _, items = _fill(s, 1)
         mine, theirs = s.open_review(items[0].id), s.open_review(items[0].id)
         s.save_review(theirs, reviewer="dr.other", status="corrected", value={"head_circle": [1, 2, 3]})
+        # another reader's save since: not a conflict -- both decisions are kept (double reading)
+        s.save_review(mine, reviewer="dr.me", status="accepted")
+        assert [d["reviewer"] for d in s.reader_decisions(items[0].id)] == ["dr.other", "dr.me"]
+        # the same reviewer saving again from the version they opened before their own save: refused
         with pytest.raises(ConflictError) as e:
-            s.save_review(mine, reviewer="dr.me", status="accepted")
+            s.save_review(mine, reviewer="dr.me", status="rejected")
         after = s.open_review(items[0].id)
-        assert e.value.other_reviewer == "dr.other" and e.value.other_time_utc == after.updated_utc
-        assert "dr.other" in str(e.value) and after.updated_utc in str(e.value)
+        assert e.value.other_reviewer == "dr.me" and e.value.other_time_utc == after.updated_utc
+        assert "dr.me" in str(e.value) and after.updated_utc in str(e.value)
         # nothing of the stale save was written
-        assert (after.status, after.reviewer, after.value, after.version) == \
-            ("corrected", "dr.other", {"head_circle": [1, 2, 3]}, 2)
+        assert (after.status, after.version) == ("disputed", 3)
         log = s.audit_log(review_item_id=items[0].id)
-        assert [a.who for a in log] == ["dr.other"]
+        assert [a.who for a in log] == ["dr.other", "dr.me"]
         assert log[0].automatic_value["head_radius_px"] == 8.0 and log[0].new_value == {"head_circle": [1, 2, 3]}
         assert log[0].case_hash == "c" * 64 and log[0].at_utc.endswith("+00:00")
 

@@ -1,4 +1,4 @@
-"""Two processes reviewing the same items at once: every save lands, none overwrites another."""
+"""Two processes reviewing the same items at once: every save lands, none overwrites another (double reading)."""
 from __future__ import annotations
 
 import multiprocessing as mp
@@ -20,8 +20,7 @@ def _reviewer(db: str, name: str, item_ids: list[int], start, out) -> None:
                 store.save_review(item, reviewer=name, status="accepted", value={"by": name, "k": k})
                 saves += 1
                 break
-            except ConflictError as e:
-                assert e.other_reviewer != name  # only the other process can have saved in between
+            except ConflictError:  # only a save of one's own since can refuse: never met here
                 conflicts += 1
     store.close()
     out.put((name, saves, conflicts))
@@ -44,7 +43,7 @@ def test_two_processes_save_50_reviews_each_and_lose_none(db):
     for p in procs:
         p.join(60)
         assert p.exitcode == 0
-    assert results["dr.a"][0] == results["dr.b"][0] == N_ITEMS
+    assert results["dr.a"] == results["dr.b"] == (N_ITEMS, 0)  # the other reader's save refuses nothing
     with Store(db) as s:
         log = [a for a in s.audit_log() if a.what.startswith("review saved")]
         assert len(log) == 2 * N_ITEMS
@@ -56,6 +55,9 @@ def test_two_processes_save_50_reviews_each_and_lose_none(db):
         for a in log:
             per_item.setdefault(a.review_item_id, set()).add(a.who)
         assert all(v == {"dr.a", "dr.b"} for v in per_item.values()) and len(per_item) == N_ITEMS
-        # the item's value is the last audit row's new value (the log tells the whole story)
-        last = {a.review_item_id: a.new_value for a in log}
-        assert all(i.value == last[i.id] for i in items)
+        # both readers accepted: the item's decision is the agreed one, each reader's own value kept as theirs
+        assert all(i.status == "accepted" for i in items)
+        for i in items:
+            assert {d["reviewer"]: d["value"]["by"] for d in s.reader_decisions(i.id)} == {"dr.a": "dr.a",
+                                                                                            "dr.b": "dr.b"}
+        assert s.verify_audit() == []
