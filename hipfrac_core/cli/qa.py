@@ -30,8 +30,11 @@ key, needed only where a patient key is derived from a Patient ID -- and
     circle off the head -- is refused with one line (exit 2) and nothing is
     saved, as is a correction whose image is not found (it cannot be checked);
     ``--version V`` is the version the reviewer opened (default: the
-    item's version now) -- a version another reviewer saved since is
-    refused with who and when (exit 2).  An accept or a correction also
+    item's version now) -- a version older than the reviewer's *own* last
+    save is refused with when (exit 2).  Double reading: each reviewer's
+    decision is kept as theirs; readers who disagree make the item
+    ``disputed`` until ``--adjudicate`` (an adjudicator's decision) settles
+    it (:mod:`hipfrac_core.store.decisions`).  An accept or a correction also
     records what it measures (:mod:`hipfrac_core.qa.measure`) when the
     scan's image is found under ``--image-root DIR`` (default: the current
     folder); when an accept's is not, the accept is still saved and one
@@ -52,7 +55,13 @@ key, needed only where a patient key is derived from a Patient ID -- and
     :data:`hipfrac_core.qa.measure.QUANTITIES`: ICC(2,1) with 95 % CI over
     the items every reviewer measured and Bland-Altman bias and 95 % limits
     of agreement for each pair of reviewers (``--json``: ``{"quantities":
-    {Q: ...}, "skipped": {Q: reason}, "reference_load": ...}``).
+    {Q: ...}, "skipped": {Q: reason}, "reference_load": ...}``);
+``verify``
+    checks the audit log's hash chain and its append-only triggers
+    (:mod:`hipfrac_core.store.audit`): exit 0 when whole; exit 1 naming the
+    first bad row and what is wrong ("content changed", "row missing",
+    "trigger missing"), every problem on its own line (``--json``:
+    ``{"ok": false, "problems": [{"row", "problem", "detail"}], ...}``).
 
 """
 from __future__ import annotations
@@ -62,7 +71,7 @@ import argparse
 from hipfrac_core.cli.common import add_key_file_option, emit_json, parse_head_circle, positive_number
 
 __all__ = ["register", "run_add", "run_queue", "run_review", "run_status", "run_export", "run_measure",
-           "run_agreement"]
+           "run_agreement", "run_verify"]
 
 
 def _db_option(p) -> None:
@@ -102,7 +111,8 @@ def register(sub) -> None:
     q.add_argument("--image-root", default=None, metavar="DIR",
                    help="store each scan's path relative to DIR (so reviews can find the images later); "
                         "default: no path is stored (a file name can hold a patient's name)")
-    q.add_argument("--status", default="open", help="open (default), accepted, corrected, rejected or all")
+    q.add_argument("--status", default="open",
+                   help="open (default), accepted, corrected, rejected, disputed or all")
     q.add_argument("--limit", type=int, default=20, help="at most this many items (a whole number >= 1; default 20)")
     q.add_argument("--show-patient-ids", action="store_true",
                    help="with --json and a manifest: also print each row's manifest patient_id (default: only the "
@@ -123,6 +133,8 @@ def register(sub) -> None:
     r.add_argument("--version", type=int, default=None,
                    help="the item's version when you opened it (default: its version now)")
     r.add_argument("--comment", default=None)
+    r.add_argument("--adjudicate", action="store_true",
+                   help="decide a disputed item as its adjudicator (the item's decision is then yours)")
     r.add_argument("--image-root", default=".", metavar="DIR",
                    help="folder the scan paths in the store are relative to (default: the current folder)")
     r.add_argument("--neck-abmd", type=positive_number("g/cm^2"), default=None, metavar="G",
@@ -152,6 +164,11 @@ def register(sub) -> None:
     g.add_argument("--quantity", default=None, help="one quantity (default: every quantity measured)")
     _db_option(g)
     g.set_defaults(func=run_agreement)
+
+    v = qsub.add_parser("verify", help="check the audit log's hash chain and triggers (exit 1 naming the first "
+                                       "bad row)")
+    _db_option(v)
+    v.set_defaults(func=run_verify)
 
 
 def _store(args, **kw):
@@ -201,11 +218,11 @@ def run_queue(args: argparse.Namespace) -> int:
     import sys
 
     from hipfrac_core.errors import InputError
-    from hipfrac_core.store import REVIEW_STATUSES
+    from hipfrac_core.store import ITEM_STATUSES
 
     # refused before the store is opened: a typo must not look like an empty queue
-    if args.status not in (*REVIEW_STATUSES, "all"):
-        raise InputError(f"--status must be one of {', '.join(REVIEW_STATUSES)} or all, got {args.status!r}")
+    if args.status not in (*ITEM_STATUSES, "all"):
+        raise InputError(f"--status must be one of {', '.join(ITEM_STATUSES)} or all, got {args.status!r}")
     if args.limit < 1:
         raise InputError(f"--limit must be a whole number >= 1 (items to list), got {args.limit}")
     status = None if args.status == "all" else args.status
@@ -280,7 +297,8 @@ def run_review(args: argparse.Namespace) -> int:
         # nothing is saved, so every correction in the store is one `hipfrac cohort --db` can use
         checked = (check_correction(store, now, value, image_root=args.image_root, neck_abmd_g_cm2=args.neck_abmd)
                    if status in MEASURED_STATUSES else None)
-        saved = store.save_review(opened, reviewer=args.reviewer, status=status, value=value, comment=comment)
+        saved = store.save_review(opened, reviewer=args.reviewer, status=status, value=value, comment=comment,
+                                  adjudicate=args.adjudicate, basis="read" if args.version is None else "given")
         got, why = record_review_measurements(store, saved, reviewer=args.reviewer, status=status, value=value,
                                               image_root=args.image_root, neck_abmd_g_cm2=args.neck_abmd,
                                               measured=checked)
@@ -289,7 +307,9 @@ def run_review(args: argparse.Namespace) -> int:
     if args.json:
         emit_json({"ok": True, "item": saved.to_dict(), "measurements": got, "measurements_skipped": why})
     else:
-        print(f"review item {saved.id} saved as {saved.status} by {saved.reviewer} (version {saved.version})")
+        who = "adjudication" if args.adjudicate else "decision"
+        print(f"review item {saved.id}: {args.reviewer}'s {who} ({status}) saved; the item is {saved.status} "
+              f"(version {saved.version})")
     return 0
 
 
@@ -326,7 +346,7 @@ EXPORT_FILES = ("decisions.csv", "audit_log.csv")
 DECISION_COLUMNS = ("id", "patient_key", "scan_sha256", "status", "reviewer", "updated_utc", "value", "comment",
                     "priority", "flags", "version", "segmentation_id")
 AUDIT_COLUMNS = ("id", "who", "at_utc", "what", "review_item_id", "automatic_value", "new_value",
-                 "software_version", "case_hash")
+                 "software_version", "case_hash", "os_user", "host")
 
 
 def _csv(columns, rows) -> bytes:
@@ -419,3 +439,20 @@ def run_agreement(args: argparse.Namespace) -> int:
         for q, why in skipped.items():
             print(f"{q}: skipped ({why})")
     return 0
+
+
+def run_verify(args: argparse.Namespace) -> int:
+    """Exit 0 when the audit log is whole, 1 (not 2: the store was read, what it holds is wrong) when not."""
+    with _store(args, warn_audit=False) as store:  # the verdict below is the whole check: no warning before it
+        problems = store.verify_audit()
+        rows = len(store.audit_log())
+    if args.json:
+        emit_json({"ok": not problems, "audit_rows": rows, "problems": [p.to_dict() for p in problems],
+                   "first_bad_row": next((p.row_id for p in problems if p.row_id is not None), None)})
+    elif not problems:
+        print(f"audit log intact: {rows} rows, hash chain whole, append-only triggers in place")
+    else:
+        print(f"audit log NOT intact ({len(problems)} problem(s)); first: {problems[0].words()}")
+        for p in problems[1:]:
+            print(f"  {p.words()}")
+    return 0 if not problems else 1

@@ -22,6 +22,19 @@ Migrations
     ``key_check``, in the transaction that records version 3.  A key file
     that cannot be written, or one holding another key, stops the migration
     with the store unchanged.
+3 -> 4
+    the audit log becomes tamper-evident (:mod:`.audit`): ``audit_log``
+    gains ``os_user``, ``host``, ``prev_hash`` and ``row_hash``; the hash
+    chain is computed over the existing rows in id order (their content
+    unchanged; their OS user and host stay NULL: never recorded) and its
+    head written to ``settings``.  The append-only triggers are dropped for
+    that one rewrite and created again in the same transaction.  Keys and
+    pseudonyms are untouched.
+4 -> 5
+    double reading (:mod:`.decisions`): the ``review_decisions`` table; the
+    decision each decided item holds becomes its reviewer's own row (role
+    ``reader``), so a second reader's decision is compared with it, never
+    written over it.
 """
 from __future__ import annotations
 
@@ -36,6 +49,7 @@ from sqlalchemy.exc import DBAPIError
 
 from hipfrac_core._version import __version__
 from hipfrac_core.errors import StoreError
+from hipfrac_core.store import audit
 from hipfrac_core.store import keys as kf
 from hipfrac_core.store.schema import SCHEMA_VERSION, metadata_for
 
@@ -102,6 +116,8 @@ def create_schema(conn: Connection, version: int = SCHEMA_VERSION, *, keys: kf.K
         key = (keys if keys is not None else kf.KeySource()).create(store_id)
         conn.execute(insert(t), [{"key": STORE_ID_KEY, "value": store_id},
                                  {"key": KEY_CHECK_KEY, "value": kf.key_check(key, store_id)}])
+    if version >= 4:
+        conn.execute(insert(t).values(key=audit.HEAD_KEY, value=audit.initial_head()))
     for v in range(1, version + 1):
         _mark(conn, v)
 
@@ -123,6 +139,25 @@ def _v2_to_v3(conn: Connection, keys: kf.KeySource) -> None:
     conn.execute(delete(t).where(t.c.key == SALT_KEY))
     conn.execute(insert(t), [{"key": STORE_ID_KEY, "value": store_id},
                              {"key": KEY_CHECK_KEY, "value": kf.key_check(key, store_id)}])
+
+
+def _v3_to_v4(conn: Connection, keys: kf.KeySource) -> None:
+    for name, kind in (("os_user", "VARCHAR(128)"), ("host", "VARCHAR(255)"), ("prev_hash", "VARCHAR(64)"),
+                       ("row_hash", "VARCHAR(64)")):
+        conn.execute(DDL(f"ALTER TABLE audit_log ADD COLUMN {name} {kind}"))
+    audit.rechain(conn)
+
+
+def _v4_to_v5(conn: Connection, keys: kf.KeySource) -> None:
+    md = metadata_for(5)
+    ri, rd = md.tables["review_items"], md.tables["review_decisions"]
+    rd.create(conn)
+    rows = conn.execute(select(ri).where(ri.c.status != "open", ri.c.reviewer.is_not(None))).mappings().all()
+    if rows:
+        conn.execute(insert(rd), [{"review_item_id": r["id"], "reviewer": r["reviewer"], "role": "reader",
+                                   "status": r["status"], "value_json": r["value_json"], "comment": r["comment"],
+                                   "item_version": r["version"], "updated_utc": r["updated_utc"] or utc_now()}
+                                  for r in rows])
 
 
 def scrub_moved_salt(engine: Engine) -> None:
@@ -155,7 +190,8 @@ def scrub_moved_salt(engine: Engine) -> None:
 
 
 #: target version -> the function that brings a store of the version before to it (with the store's key source).
-MIGRATIONS: dict[int, Callable[[Connection, kf.KeySource], None]] = {2: _v1_to_v2, 3: _v2_to_v3}
+MIGRATIONS: dict[int, Callable[[Connection, kf.KeySource], None]] = {2: _v1_to_v2, 3: _v2_to_v3, 4: _v3_to_v4,
+                                                                 5: _v4_to_v5}
 
 
 def upgrade(conn: Connection, target: int = SCHEMA_VERSION, *, keys: kf.KeySource | None = None) -> list[int]:

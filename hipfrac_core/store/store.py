@@ -32,10 +32,13 @@ One :class:`Store` object over a SQLite file or a PostgreSQL database
 * **No silent overwrite.**  A review item carries a ``version``; a save
   names the version it opened and succeeds only if nobody saved since --
   otherwise :class:`ConflictError` names the other reviewer and the time.
-* **Append-only audit.**  Every review save writes one ``audit_log`` row in
-  the same transaction (who, UTC time, what, automatic value, new value,
-  software version, case hash); the database refuses to update or delete
-  audit rows (triggers, :mod:`.schema`).
+* **Append-only, tamper-evident audit.**  Every review save (and every
+  withdrawal of an assessment) writes one ``audit_log`` row in the same
+  transaction (who, the OS user and host, UTC time, what, automatic value,
+  new value, software version, case hash); the database refuses to update
+  or delete audit rows (triggers, :mod:`.schema`) and the rows form a hash
+  chain (:mod:`.audit`).  Opening a store whose chain or triggers are not
+  intact says so on stderr (one line, naming ``hipfrac qa verify``).
 * **Upgrades.**  Opening an older store applies :mod:`.migrations` (and
   logs it; from schema 2 the salt moves out of the database into the key
   file, pseudonyms unchanged); a newer store is refused.
@@ -53,6 +56,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import sys
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -65,9 +69,10 @@ from hipfrac_core.case import image_fingerprint
 from hipfrac_core.errors import ConflictError, InputError, StoreError
 from hipfrac_core.imaging.image import DXAImage
 from hipfrac_core.io_utils import to_jsonable
+from hipfrac_core.store import audit as al
 from hipfrac_core.store import keys as kf
 from hipfrac_core.store import migrations as mg
-from hipfrac_core.store.engine import DEFAULT_DB, make_engine, open_error
+from hipfrac_core.store.engine import DEFAULT_DB, make_engine, open_error, safe_name
 from hipfrac_core.store.guard import guard_methods
 from hipfrac_core.store.records import (
     AuditEntry,
@@ -106,6 +111,10 @@ class Store:
         The store's key file (``--key-file``); default ``HIPFRAC_KEY_FILE``,
         else ``<store_id>.key`` in the user's key folder (:mod:`.keys`).  A
         new store writes its key there (a named file that exists is used).
+    warn_audit : bool
+        Say on stderr (one line) when the audit log is not intact
+        (:func:`.audit.quick_check`); default True.  ``hipfrac qa verify``,
+        which reports the whole check itself, opens with False.
 
     Attributes
     ----------
@@ -115,6 +124,8 @@ class Store:
         Where the store's key file is expected.
     has_key : bool
         Whether the key was found (without it :meth:`patient_key` refuses).
+    audit_problem : :class:`.audit.Problem` or None
+        What the check on opening found wrong with the audit log (None: intact).
 
     Raises
     ------
@@ -130,7 +141,7 @@ class Store:
     """
 
     def __init__(self, db: str | os.PathLike = DEFAULT_DB, *, image_root: str | os.PathLike | None = None,
-                 upgrade: bool = True, key_file: str | os.PathLike | None = None):
+                 upgrade: bool = True, key_file: str | os.PathLike | None = None, warn_audit: bool = True):
         self._db = db  # named (without its password) by the one-line errors of guard_methods
         keys = kf.KeySource(key_file)
         keys.check_named()  # a named key file that cannot be used is refused before the store is touched
@@ -150,6 +161,11 @@ class Store:
         except BaseException:  # whatever else stops the open (a refusal or a bug): no connection left, re-raised
             self.engine.dispose()  # a refused or failed open leaves no connection behind
             raise
+        if warn_audit and self.audit_problem is not None:
+            # stderr, before the command prints anything: whoever reads an export or a queue sees it first
+            print(f"hipfrac: warning: the audit log of the case store {safe_name(db)!r} is not intact "
+                  f"({self.audit_problem.words()}); run `hipfrac qa verify --db {safe_name(db)}` for the whole check",
+                  file=sys.stderr, flush=True)
 
     def _open(self, upgrade: bool, keys: kf.KeySource) -> None:
         """Create, check or upgrade the schema (one transaction); then find the store's key."""
@@ -174,6 +190,7 @@ class Store:
                     self._audit(conn, who=SYSTEM_USER, what="schema upgraded",
                                 automatic={"schema_version": have}, new={"schema_version": done[-1]})
                 settings = mg.read_settings(conn)
+                self.audit_problem: al.Problem | None = None if have is None else al.quick_check(conn)
         except BaseException:
             keys.undo()  # a new store's key file goes with the store that was not created
             raise
@@ -404,15 +421,22 @@ class Store:
                                                                     value=pending))
             return aid
 
-    def withdraw_assessment(self, assessment_id: int) -> None:
+    def withdraw_assessment(self, assessment_id: int, *, who: str = SYSTEM_USER) -> None:
         """Remove an assessment whose report could not be published (a visit never stands without its report).
 
         Assessments are the patient's history, not the audit log: only a
         caller undoing its own just-made :meth:`add_assessment` uses this.
+        The withdrawal is an audit row ("assessment withdrawn", the id and
+        case hash), written in the transaction that deletes.
         """
         t = self.tables["assessments"]
         with self.engine.begin() as conn:
+            chash = conn.execute(select(t.c.case_hash).where(t.c.id == int(assessment_id))).scalar_one_or_none()
+            if chash is None:
+                return  # nothing stored under that id: nothing withdrawn, nothing to record
             conn.execute(delete(t).where(t.c.id == int(assessment_id)))
+            self._audit(conn, who=who, what="assessment withdrawn", new={"assessment_id": int(assessment_id)},
+                        case_hash=chash)
 
     def history(self, patient_key: str) -> list[dict]:
         """A patient's assessments by visit date: id, visit date, case hash, FRIs, loads, neck aBMD."""
@@ -490,67 +514,74 @@ class Store:
         return automatic_of(g)
 
     def save_review(self, item: ReviewItem, *, reviewer: str, status: str, value: Any = None,
-                    comment: str | None = None, what: str = "review saved") -> ReviewItem:
-        """Save a review of ``item`` as opened; write its audit row; return the item as saved.
+                    comment: str | None = None, what: str = "review saved", adjudicate: bool = False,
+                    basis: str = "opened") -> ReviewItem:
+        """Save ``reviewer``'s decision on ``item`` (as opened); write its audit row; return the item as saved.
+
+        The decision is the reviewer's own (:mod:`.decisions`): another
+        reader's is never replaced, and the item's status becomes the agreed
+        decision or ``disputed``.  ``adjudicate=True`` decides a disputed
+        item as its adjudicator.  ``basis`` words a refusal for how
+        ``item.version`` was obtained ("opened", "given", "read").
 
         Raises
         ------
         ConflictError
-            Someone saved the item since ``item`` was opened (the message
-            names them and the time); nothing is written.
+            The reviewer saved the item since the version ``item`` names
+            (another window or process of theirs; the message says when);
+            nothing is written.
+        InputError
+            ``adjudicate`` on an item that is not disputed.
         """
+        from hipfrac_core.store import decisions as dd
+
         if status not in REVIEW_STATUSES:
             raise InputError(f"status must be one of {', '.join(REVIEW_STATUSES)}, got {status!r}")
         if not str(reviewer).strip():
             raise InputError("a review needs the reviewer's name")
-        ri, seg = self.tables["review_items"], self.tables["segmentations"]
-        now = mg.utc_now()
-        with self.engine.begin() as conn:
-            res = conn.execute(update(ri).where(ri.c.id == item.id, ri.c.version == item.version).values(
-                version=item.version + 1, status=status, reviewer=reviewer, updated_utc=now,
-                value_json=dumps(value), comment=comment))
-            if res.rowcount != 1:
-                cur = conn.execute(select(ri.c.reviewer, ri.c.updated_utc, ri.c.version)
-                                   .where(ri.c.id == item.id)).first()
-                if cur is None:
-                    raise StoreError(f"no review item {item.id} in the store")
-                raise ConflictError(
-                    f"review item {item.id} was saved by {cur.reviewer} at {cur.updated_utc} UTC after you "
-                    f"opened it (your version {item.version}, now {cur.version}); nothing was saved -- reopen "
-                    "the item to see their changes", item_id=item.id, other_reviewer=cur.reviewer,
-                    other_time_utc=cur.updated_utc, current_version=int(cur.version))
-            g = loads(conn.execute(select(seg.c.geometry_json).where(seg.c.id == item.segmentation_id))
-                       .scalar_one())
-            self._audit(conn, who=reviewer, what=f"{what}: {status}", review_item_id=item.id,
-                        automatic=automatic_of(g), new=value, case_hash=item.case_hash, at=now)
+        dd.save(self, item, reviewer=reviewer, status=status, value=value, comment=comment, what=what,
+                now=mg.utc_now(), adjudicate=adjudicate, basis=basis)
         return self.open_review(item.id)
 
+    def reader_decisions(self, item_id: int) -> list[dict]:
+        """Each reviewer's own decision on an item, first saved first: reviewer, role, status, value, comment,
+        item_version, updated_utc."""
+        t = self.tables["review_decisions"]
+        with self.engine.connect() as conn:
+            rows = conn.execute(select(t).where(t.c.review_item_id == item_id).order_by(t.c.id)).mappings().all()
+        return [{"reviewer": r["reviewer"], "role": r["role"], "status": r["status"], "value": loads(r["value_json"]),
+                 "comment": r["comment"], "item_version": int(r["item_version"]), "updated_utc": r["updated_utc"]}
+                for r in rows]
+
     def decisions(self, item_id: int) -> list[tuple[str, Any, str]]:
-        """The decisions in force on an item, oldest first: (status, value, reviewer).
+        """The readers' decisions in force on an item, oldest first: (status, value, reviewer).
 
         Read from the audit log: every save pushes its decision, every
-        :meth:`undo_review` pops the newest one.
+        :meth:`undo_review` pops the newest decision *of the reviewer who
+        undoes* (one reader's undo never removes another's).  Adjudications
+        are not readers' decisions and are left out.
         """
         stack: list[tuple[str, Any, str]] = []
         for a in self.audit_log(review_item_id=item_id):
             kind, _, status = a.what.rpartition(": ")
             if kind == UNDO_WHAT:
-                if stack:
-                    stack.pop()
-            elif status in REVIEW_STATUSES:
+                mine = [k for k, d in enumerate(stack) if d[2] == a.who]
+                if mine:
+                    del stack[mine[-1]]
+            elif kind != "adjudicated" and status in REVIEW_STATUSES:
                 stack.append((status, a.new_value, a.who))
         return stack
 
     def undo_review(self, item: ReviewItem, *, reviewer: str) -> ReviewItem:
-        """Undo the newest decision on ``item`` (as opened): the one before it, or "open", is restored.
+        """Undo ``reviewer``'s newest decision on ``item`` (as opened): their one before it, or "open", is restored.
 
         The undo is itself an audit row (``what`` = "undo: <restored status>");
-        nothing is deleted.  Raises :class:`InputError` when there is nothing
-        to undo and :class:`ConflictError` as :meth:`save_review`.
+        nothing is deleted.  Raises :class:`InputError` when the reviewer has
+        nothing to undo and :class:`ConflictError` as :meth:`save_review`.
         """
-        stack = self.decisions(item.id)
+        stack = [d for d in self.decisions(item.id) if d[2] == reviewer]
         if not stack:
-            raise InputError(f"review item {item.id} has no decision to undo")
+            raise InputError(f"review item {item.id} has no decision to undo by {reviewer}")
         status, value, _ = stack[-2] if len(stack) > 1 else ("open", None, None)
         return self.save_review(item, reviewer=reviewer, status=status, value=value, what=UNDO_WHAT)
 
@@ -585,10 +616,9 @@ class Store:
     # -- audit log ----------------------------------------------------------------------
     def _audit(self, conn, *, who: str, what: str, automatic: Any = None, new: Any = None,
                review_item_id: int | None = None, case_hash: str | None = None, at: str | None = None) -> None:
-        conn.execute(insert(self.tables["audit_log"]).values(
-            who=who, at_utc=at or mg.utc_now(), what=what, review_item_id=review_item_id,
-            automatic_value_json=dumps(automatic), new_value_json=dumps(new), software_version=__version__,
-            case_hash=case_hash))
+        al.append(conn, {"who": who, "at_utc": at or mg.utc_now(), "what": what, "review_item_id": review_item_id,
+                         "automatic_value_json": dumps(automatic), "new_value_json": dumps(new),
+                         "software_version": __version__, "case_hash": case_hash})
 
     def record_audit(self, *, who: str, what: str, automatic: Any = None, new: Any = None,
                      case_hash: str | None = None) -> None:
@@ -606,4 +636,10 @@ class Store:
             return [AuditEntry(id=int(r["id"]), who=r["who"], at_utc=r["at_utc"], what=r["what"],
                                review_item_id=r["review_item_id"], automatic_value=loads(r["automatic_value_json"]),
                                new_value=loads(r["new_value_json"]), software_version=r["software_version"],
-                               case_hash=r["case_hash"]) for r in conn.execute(q).mappings()]
+                               case_hash=r["case_hash"], os_user=r["os_user"], host=r["host"])
+                    for r in conn.execute(q).mappings()]
+
+    def verify_audit(self) -> list[al.Problem]:
+        """The whole check of the audit log (:func:`.audit.verify`): every problem, first row first; [] when whole."""
+        with self.engine.connect() as conn:
+            return al.verify(conn)
