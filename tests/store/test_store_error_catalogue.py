@@ -49,10 +49,13 @@ def _seeded(db: str) -> int:
 
 
 def _sql(path: Path, *statements: str) -> None:
-    """Change a SQLite store behind hipfrac's back (as another program, or a damaged disk, would)."""
+    """Change a SQLite store behind hipfrac's back (as another program, or a damaged disk, would).
+
+    The audit log's triggers are left alone: these cases damage data rows, and the audit chain
+    (tests/store/test_audit_chain.py) would rightly warn about a dropped trigger first.
+    """
     con = sqlite3.connect(path)
     try:
-        con.execute("DROP TRIGGER IF EXISTS audit_log_no_update")
         for st in statements:
             con.execute(st)
         con.commit()
