@@ -59,7 +59,7 @@ class AnimationView(pn.viewable.Viewer):
         self.frame.object = viewer3d.srcdoc_iframe(page, height_px=self.height_px)
         self._shown_fall = bl.fall
         impact = "no impact within the simulated time" if scene.impact_index is None else (
-            f"impact at t = {fmt(scene.impact_time_s, 4, 's')}: a red disc marks where the hip lands")
+            f"the hip lands {fmt(scene.impact_time_s, 4, 's')} after the fall starts, where the red disc is")
         self.info.object = (
             f"<p>Shank (blue), thigh (green), head-arms-trunk (red), hip contact point (orange) on a "
             f"{viewer3d.GRID_STEP_M:g} m ground grid; {html.escape(impact)}. The fall plays once when this step "

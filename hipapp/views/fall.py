@@ -134,8 +134,9 @@ class FallView(pn.viewable.Viewer):
         used = s.torques == "recorded"
         self.recording_clear.visible = rec is not None
         if rec is None:
-            txt = ("<small>For joint torques from a recording: an angle CSV (t_s, alpha/beta/gamma in _rad or _deg) "
-                   "or a joint-marker CSV (t_s, ankle/knee/hip/head _x/_y/_z_m); "
+            txt = ("<small>For joint torques from a recording: a CSV file with the time in seconds and either the "
+                   "three joint angles (in radians or degrees) or the ankle, knee, hip and head marker positions "
+                   f"(in metres), one row per frame, its first row naming the columns as the user guide shows; "
                    f"up to {format_size(MAX_RECORDING_BYTES)}.</small>")
         else:
             txt = (f"<small><b>{html.escape(rec.filename)}</b>: {rec.kind}, {rec.n_samples} samples, "

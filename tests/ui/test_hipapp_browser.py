@@ -102,7 +102,7 @@ def test_drag_head_circle_records_correction_and_changes_fri(page, artifacts):
     mouse_drag(page, sx, sy, dx_px, dy_px)
     page.wait_for_selector(".hipapp-corrections >> text=Head circle", timeout=30_000)
     corr = text_of(page, ".hipapp-corrections")
-    m = re.search(r"Head circle \(x, y, r px\): \(([-0-9.]+), ([-0-9.]+), ([-0-9.]+)\)", corr)
+    m = re.search(r"Femoral-head circle set by hand: centre at ([-0-9.]+), ([-0-9.]+) px, radius ([-0-9.]+) px", corr)
     assert m, corr
     nx, ny, nr = map(float, m.groups())
     assert nx - hx == pytest.approx(dx_px / px_per_unit, abs=1.5)

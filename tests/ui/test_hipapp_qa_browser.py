@@ -116,7 +116,7 @@ def drag_head_centre(page, dx_px=14, dy_px=10, timeout=60.0):
     assert ny - hy == pytest.approx(dy_px / px_per_unit, abs=1.5), (shown, (hx, hy, hr))
     assert nr == pytest.approx(hr, abs=0.01)
     while True:  # the corrections list (one decimal) names the dragged circle
-        m = re.search(r"Head circle \(x, y, r px\): \(([-0-9.]+), ([-0-9.]+), ([-0-9.]+)\)",
+        m = re.search(r"Femoral-head circle set by hand: centre at ([-0-9.]+), ([-0-9.]+) px, radius ([-0-9.]+) px",
                       text_of(page, ".hipapp-corrections"))
         listed = tuple(map(float, m.groups())) if m else None
         if listed is not None and listed == pytest.approx(shown, abs=0.051):
