@@ -179,6 +179,13 @@ class EnsembleView(pn.viewable.Viewer):
         self._single_legend = next(i for i in self.dist_fig.legend[0].items
                                    if any(getattr(r, "name", None) == "single-fall" for r in i.renderers))
         self._shown = None
+        # the plots, their captions and the tables' headings: shown only with an ensemble to show (toggled)
+        self.figures = pn.Row(pn.Column(self.distribution, self.caption, sizing_mode="stretch_width"),
+                              pn.Column(self.drivers, self.drivers_caption, sizing_mode="stretch_width"),
+                              sizing_mode="stretch_width", visible=False)
+        self.share_heading = pn.pane.HTML("<b>Share of the simulated falls past yield, per region and load case</b>",
+                                          visible=False)
+        self.prior_heading = pn.pane.HTML("<b>What was varied between the simulated falls</b>", visible=False)
         self.state.add_ensemble_listener(self._on_status)
         self.state.param.watch(lambda *e: self._refresh(), ["revision"])
         self._refresh()
@@ -232,6 +239,8 @@ class EnsembleView(pn.viewable.Viewer):
         return f"{st.n_shown} simulated falls ({st.seconds:.1f} s)."
 
     def _draw(self, d, st, standard=True):
+        for pane in (self.figures, self.share_heading, self.prior_heading):
+            pane.visible = d is not None
         if d is None:
             self._dist_src.data = {k: [] for k in self._dist_src.data}
             self._drivers_src.data = {"label": [], "rho": [], "color": []}
@@ -278,10 +287,6 @@ class EnsembleView(pn.viewable.Viewer):
     def __panel__(self):
         return pn.Column(
             pn.pane.Markdown("### Over many plausible falls (fall ensemble)"),
-            pn.Row(self.progress, self.status), self.intro,
-            pn.Row(pn.Column(self.distribution, self.caption, sizing_mode="stretch_width"),
-                   pn.Column(self.drivers, self.drivers_caption, sizing_mode="stretch_width"),
-                   sizing_mode="stretch_width"),
-            "<b>Share of the simulated falls past yield, per region and load case</b>", self.share,
-            "<b>What was varied between the simulated falls</b>", self.prior,
+            pn.Row(self.progress, self.status), self.intro, self.figures,
+            self.share_heading, self.share, self.prior_heading, self.prior,
             sizing_mode="stretch_width", css_classes=["hipapp-ensemble"])

@@ -209,6 +209,9 @@ class StressView(pn.viewable.Viewer):
                                     styles={"font-size": "0.85em"})
         self.conditions = pn.pane.HTML("", css_classes=["hipapp-fall-conditions"], sizing_mode="stretch_width")
         self.ensemble = EnsembleView(state=s)
+        # no FRI yet: the map and its caption are hidden (never rebuilt), a sentence says what is needed
+        self.needs = pn.pane.HTML("", visible=False, css_classes=["hipapp-stress-needs"], sizing_mode="stretch_width",
+                                  styles={"font-size": "1.1em"})
         s.param.watch(lambda *e: self._refresh(), ["revision"])
         self._refresh()
 
@@ -218,6 +221,13 @@ class StressView(pn.viewable.Viewer):
         self.status.object, self.status.alert_type, self.status.visible = new.object, new.alert_type, new.visible
         fe = s.fe_result
         later(self, "_map_scheduled", self._update_map)  # the map after the numbers (next tick when served)
+        self.plot.visible = self.caption.visible = fe is not None
+        self.needs.visible = fe is None
+        if s.hip_image is None:
+            self.needs.object = "Load a hip scan (step 1, Patient) to see the stress map and the Fracture Risk Index."
+            self.status.visible = False  # the sentence says it
+        else:
+            self.needs.object = "The stress map appears here once the Fracture Risk Index is computed."
         if fe is None:
             self.table.object = self.caption.object = self.conditions.object = ""
             return
@@ -257,7 +267,7 @@ class StressView(pn.viewable.Viewer):
 
     def __panel__(self):
         controls = pn.Row(pn.Column("Load case", self.case), pn.Column("Element order", self.element))
-        return pn.Column(controls, self.status,
+        return pn.Column(controls, self.status, self.needs,
                          pn.Row(pn.Column(self.plot, self.caption), pn.Column(self.table, self.conditions)),
                          self.ensemble, sizing_mode="stretch_width")
 
