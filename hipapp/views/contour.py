@@ -20,10 +20,12 @@ import param
 
 from hipfrac_core.femur.pipeline import default_neck_region
 from hipfrac_core.pipeline import neck_abmd
+from hipfrac_core.report.wording import correction_words
 
 from ..state import AppState, HipfracError, internal_error, plain_words, refusal_text
 from ._common import drawn_lines, fmt, later, message_pane, table_html
 from .handles import DragHandles
+from .landmark_labels import PlacedLabel, place_labels
 from .stress import CASE_SHORT, heatmap_overlay
 
 __all__ = ["ContourView", "image_element", "circle_path"]
@@ -45,8 +47,6 @@ LEGEND = (
     ("dot", HANDLE_COLOURS["neck region 1"], "", "neck region ends: where the narrowest neck is searched (drag)"),
 )
 ROI_COLOURS = {"neck": "#e41a1c", "intertrochanter": "#377eb8", "subtrochanter": "#4daf4a", "whole": "#ffff33"}
-CORRECTION_WORDS = {"head_circle": "Head circle (x, y, r px)", "neck_region": "Neck region (two ends, px)",
-                    "landmark": "Whole-body landmark (px)", "contour": "Contour"}
 PLOT_NAME = "hip-contour"
 WB_PLOT_NAME = "wb-landmarks"
 HEATMAP_PREVIEW = "contour-heatmap"
@@ -149,7 +149,18 @@ class ContourView(pn.viewable.Viewer):
         self.reset_landmarks = pn.widgets.Button(name="Reset landmarks")
         self.reset_landmarks.on_click(lambda e: self.state.reset_corrections("landmarks"))
         self.plot = pn.pane.HoloViews(self._compose(), linked_axes=False, css_classes=["hipapp-contour-plot"])
-        self.wb_plot = pn.pane.HoloViews(self._compose_wb(), linked_axes=False)
+        self.wb_plot = pn.pane.HoloViews(self._compose_wb(), linked_axes=False, css_classes=["hipapp-wb-plot"])
+        # With no hip scan (or no FRI) there is nothing to draw: the plots are hidden (never rebuilt) and a
+        # sentence says what is needed instead.
+        self.needs = pn.pane.HTML("", visible=False, css_classes=["hipapp-contour-needs"], sizing_mode="stretch_width",
+                                  styles={"font-size": "1.1em"})
+        self.instructions = pn.pane.Markdown(
+            "Drag the cyan dot to move the head centre (type the radius); drag the magenta dots to move the neck "
+            "region searched for the narrowest neck. Every change is recorded as a manual correction.")
+        self.numbers = pn.Row(self.x_in, self.y_in, self.r_in)
+        self.wb_card = pn.Card(
+            pn.pane.Markdown("Drag the orange landmarks (ankle, knee, hip, head top) to correct the body segments."),
+            self.wb_plot, self.reset_landmarks, title="Whole-body landmarks", collapsed=True, visible=False)
         s.param.watch(lambda *e: self._refresh(), ["revision"])
         # A new image means a new plot; it is built when the step is shown: a plot
         # replaced inside a hidden tab leaves the browser a reference it does not know.
@@ -161,7 +172,7 @@ class ContourView(pn.viewable.Viewer):
     # in a hidden tab leaves the browser a second, stale figure).  The frames
     # have a fixed size; the axis ranges keep pixels square for any image shape.
     HIP_FRAME_ASPECT = 1.18  # frame height / width (a hip scan's usual shape)
-    WB_FRAME = (240, 520)  # whole-body frame width, height (px on screen)
+    WB_FRAME = (560, 520)  # whole-body frame width, height (px on screen): room beside the body for the names
 
     def _image(self, data=None):
         px = data.pixels if data is not None else np.zeros((8, 8))
@@ -184,7 +195,7 @@ class ContourView(pn.viewable.Viewer):
         xlim, ylim = _square_limits(px.shape, w, h)
         return image_element(px, label="whole body").opts(
             cmap="gray", invert_yaxis=True, frame_width=w, frame_height=h, xlim=xlim, ylim=ylim, framewise=True,
-            hooks=[_name_hook(WB_PLOT_NAME)])
+            bgcolor="black", hooks=[_name_hook(WB_PLOT_NAME)])  # black beside the scan: the names are light
 
     def _compose_wb(self, img=None):
         return (hv.DynamicMap(self._wb_image, streams=[self._wb_pipe]) * self.landmark_handles.dmap
@@ -266,13 +277,30 @@ class ContourView(pn.viewable.Viewer):
         # derived points (e.g. mid-line joint centres) are not draggable
         return {k: v for k, v in lm.items() if not movable or k in movable}
 
+    #: Font of the landmark names on the whole-body plot (px; :func:`place_labels` measures with it).
+    WB_LABEL_FONT_PX = 11
+
+    def landmark_label_layout(self, landmarks=None) -> list[PlacedLabel]:
+        """Where the landmarks' names go on the whole-body plot (none overlapping another, see :mod:`.landmark_labels`)."""
+        lm = self._current_landmarks() if landmarks is None else dict(landmarks)
+        img = self.state.whole_body_image
+        if not lm or img is None:
+            return []
+        xlim, ylim = _square_limits(img.shape, *self.WB_FRAME)
+        return place_labels(lm, xlim=xlim, ylim=ylim, frame_px=self.WB_FRAME, font_px=self.WB_LABEL_FONT_PX)
+
     def _landmark_labels(self, data=None):
-        lm = dict(data or {})
-        xs = [float(v[0]) + 6 for v in lm.values()]
-        ys = [float(v[1]) for v in lm.values()]
-        words = [_landmark_words(k) for k in lm]
-        return hv.Labels({"x": xs, "y": ys, "text": words}, kdims=["x", "y"], vdims=["text"]).opts(
-            text_color="#ffb060", text_font_size="10pt", text_align="left")
+        """The landmarks' names in two columns beside the body, each with a leader line to its point."""
+        placed = self.landmark_label_layout(data or {})
+        leaders = drawn_lines([np.array([p.point, p.at], float) for p in placed])
+        layers = [hv.Path(leaders, kdims=["x", "y"]).opts(color="#ffb060", line_width=1, alpha=0.8)]
+        for align in ("right", "left"):
+            side = [p for p in placed if p.align == align]
+            layers.append(hv.Labels({"x": [p.at[0] for p in side], "y": [p.at[1] for p in side],
+                                     "text": [p.text for p in side]}, kdims=["x", "y"], vdims=["text"]).opts(
+                text_color="#ffb060", text_font_size=f"{self.WB_LABEL_FONT_PX}px", text_align=align,
+                text_baseline="middle"))
+        return hv.Overlay(layers).opts(show_legend=False)
 
     def _landmarks(self, data=None):
         lm = dict(data or {"-": (0.0, 0.0)})
@@ -399,9 +427,11 @@ class ContourView(pn.viewable.Viewer):
         msg = s.message("contour")
         g = s.geometry
         if msg is None and g is not None and not g:
-            msg = f"automatic segmentation failed at '{g.failed_step}': {g.reason}. Drag the head circle (or type it) to fix it by hand."
+            step = str(g.failed_step).replace("_", " ")
+            msg = f"automatic segmentation failed at the {step} step: {plain_words(g.reason)}. Drag the head circle (or type it) to fix it by hand."
         new = message_pane(msg)
         self.status.object, self.status.alert_type, self.status.visible = new.object, new.alert_type, new.visible
+        self._show_panes()
         rows = []
         if g is not None:
             rows = [
@@ -422,11 +452,7 @@ class ContourView(pn.viewable.Viewer):
         self.summary.object = table_html(rows) if rows else ""
         recs = s.correction_records()
         if recs:
-            items = []
-            for r in recs:
-                prev = "" if r.get("previous") is None else f" (automatic: {html.escape(_fmt_value(r['previous']))})"
-                kind = CORRECTION_WORDS.get(r["kind"], r["kind"].replace("_", " "))
-                items.append(f"<li><b>{html.escape(kind)}</b>: {html.escape(_fmt_value(r['value']))}{prev}</li>")
+            items = [f"<li>{html.escape(correction_line(r))}</li>" for r in recs]
             self.corrections.object = "<b>Manual corrections</b><ul>" + "".join(items) + "</ul>"
         else:
             self.corrections.object = "<b>Manual corrections</b>: none (automatic result)"
@@ -440,6 +466,20 @@ class ContourView(pn.viewable.Viewer):
         # the plots after the text: served, they follow in the next tick, so the
         # numbers reach the page first (a session writes its changes per callback)
         later(self, "_plots_scheduled", self._update_plots)
+
+    def _show_panes(self):
+        """Show the plots that have something to draw (toggled, never rebuilt), else what is needed."""
+        s = self.state
+        hip = s.hip_image is not None
+        for pane in (self.plot, self.instructions, self.numbers, self.reset, self.legend, self.corrections):
+            pane.visible = hip
+        self.heatmap.visible = hip and s.fe_result is not None
+        self.wb_card.visible = s.whole_body_image is not None
+        self.fri.visible = hip
+        if not hip:  # the one sentence says it (not also "load a patient first" above an empty table)
+            self.status.visible = False
+        self.needs.object = "" if hip else "Load a hip scan (step 1, Patient) to see its contour and stress here."
+        self.needs.visible = not hip
 
     def _update_plots(self):
         """Send each plot layer whose data changed (overlay, handles, images, landmarks), then the stress preview."""
@@ -476,32 +516,39 @@ class ContourView(pn.viewable.Viewer):
             self._fe_pipe.send(fe)
 
     def __panel__(self):
-        plot = self.plot
         side = pn.Column(
-            pn.pane.Markdown("Drag the cyan dot to move the head centre (type the radius); drag the magenta "
-                             "dots to move the neck region searched for the narrowest neck. Every change is "
-                             "recorded as a manual correction."),
-            pn.Row(self.x_in, self.y_in, self.r_in),
-            self.error, self.reset, self.status, self.legend, self.corrections, self.fri, self.heatmap, self.summary,
-            width=390,
+            self.needs, self.instructions, self.numbers, self.error, self.reset, self.status, self.legend,
+            self.corrections, self.fri, self.heatmap, self.summary, width=390,
         )
-        wb = pn.Card(
-            pn.pane.Markdown("Drag the orange landmarks (ankle, knee, hip, head top) to correct the body segments."),
-            self.wb_plot,
-            self.reset_landmarks,
-            title="Whole-body landmarks", collapsed=True,
-        )
-        return pn.Column(pn.Row(plot, side), wb, sizing_mode="stretch_width")
+        return pn.Column(pn.Row(self.plot, side), self.wb_card, sizing_mode="stretch_width")
 
 
-def _fmt_value(v):
-    if isinstance(v, dict):
-        return ", ".join(f"{k}: {_fmt_value(x)}" for k, x in v.items())
-    if isinstance(v, (list, tuple)):
-        return "(" + ", ".join(_fmt_value(x) for x in v) + ")"
-    if isinstance(v, float):
-        return f"{v:.1f}"
-    return str(v)
+def _xy(p) -> str:
+    return f"{float(p[0]):.1f}, {float(p[1]):.1f} px"
+
+
+def correction_line(record) -> str:
+    """One manual correction in words (the core's :func:`correction_words`), with the automatic value it replaced.
+
+    >>> correction_line({"kind": "head_circle", "value": [120.0, 95.5, 45.6], "previous": [118.0, 96.0, 44.0]})
+    'Femoral-head circle set by hand: centre at 120.0, 95.5 px, radius 45.6 px (automatic: centre at 118.0, 96.0 px, radius 44.0 px)'
+    >>> correction_line({"kind": "neck_region", "value": [[10, 20], [30, 40]], "previous": None})
+    'Neck region ends set by hand: 10.0, 20.0 px and 30.0, 40.0 px'
+    >>> correction_line({"kind": "landmark", "value": {"right_knee": [10, 20]}, "previous": None})
+    'Whole-body landmark moved by hand: right knee to 10.0, 20.0 px'
+    """
+    kind, v, prev = record.get("kind"), record.get("value"), record.get("previous")
+    if kind == "neck_region" and v is not None:
+        text = "neck region ends set by hand: " + " and ".join(_xy(p) for p in v)
+        auto = None if not prev else " and ".join(_xy(p) for p in prev)
+    else:
+        text = correction_words({"kind": kind, "value": v})
+        auto = None
+        if kind == "head_circle" and prev is not None and len(prev) == 3:
+            auto = f"centre at {_xy(prev)}, radius {float(prev[2]):.1f} px"
+    if auto:
+        text += f" (automatic: {auto})"
+    return text[:1].upper() + text[1:]
 
 
 def _method_words(note: str) -> str:
@@ -523,7 +570,3 @@ def _legend_html() -> str:
     return ('<div style="font-size:0.85em;background:#333;color:#eee;padding:4px 8px;border-radius:4px">'
             "<b>On the image</b>" + "".join(items) + "</div>")
 
-
-def _landmark_words(name: str) -> str:
-    """A landmark's name in words (the core's LANDMARK_NAMES are identifiers such as 'head_top')."""
-    return str(name).replace("_", " ")
