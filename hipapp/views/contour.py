@@ -471,7 +471,9 @@ class ContourView(pn.viewable.Viewer):
         """Show the plots that have something to draw (toggled, never rebuilt), else what is needed."""
         s = self.state
         hip = s.hip_image is not None
-        for pane in (self.plot, self.instructions, self.numbers, self.reset, self.legend, self.corrections):
+        # the hip plot itself stays shown: built hidden and shown later, its drag handles no longer take a
+        # drag in chromium (the Bokeh figure's hit-testing; see the xfail in tests/ui/test_hipapp_no_fri_browser.py)
+        for pane in (self.instructions, self.numbers, self.reset, self.legend, self.corrections):
             pane.visible = hip
         self.heatmap.visible = hip and s.fe_result is not None
         self.wb_card.visible = s.whole_body_image is not None

@@ -86,7 +86,7 @@ def place_labels(points: Mapping[str, Sequence[float]], *, xlim: Sequence[float]
     mid = 0.5 * (xs[0] + xs[-1])
     left = sorted((k for k, p in pts.items() if p[0] < mid), key=lambda k: pts[k][1])
     right = sorted((k for k, p in pts.items() if p[0] >= mid), key=lambda k: pts[k][1])
-    line = LINE_HEIGHT * font_px / sy  # data units between two label lines
+    line = 1.05 * LINE_HEIGHT * font_px / sy  # data units between two label lines (a little air between boxes)
     half = 0.5 * line
     lo, hi = float(ylim[0]) + half, float(ylim[1]) - half
     out: list[PlacedLabel] = []

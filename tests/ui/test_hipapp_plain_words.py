@@ -19,7 +19,7 @@ pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
 TABS = ("1 Patient", "2 Contour", "3 Fall", "4 Animation", "5 Stress", "6 Report")
 #: What shows once a step has drawn (its panes arrive one by one after the tab's click).
-DRAWN = {"2 Contour": ".hipapp-contour-fri", "3 Fall": ".hipapp-peak-force", "5 Stress": ".hipapp-fri-table table, .hipapp-stress-needs"}
+DRAWN = {"2 Contour": ".hipapp-contour-fri", "3 Fall": ".hipapp-peak-force", "5 Stress": ".hipapp-fri-table table:visible, .hipapp-stress-needs:visible"}
 
 #: What the GUI never shows: (what it is, pattern).
 FORBIDDEN = (
