@@ -34,12 +34,13 @@ from .sessions import (
     UNUSED_SESSION_LIFETIME_MS,
     install_stop_signals,
     on_session_end,
+    sessions_endpoint,
     stop_workers,
 )
 from .state import MAX_UPLOAD_BYTES, STEPS, AppState, internal_error, refusal_text, start_ensemble_process
 from .views import AnimationView, ContourView, FallView, PatientView, QAView, ReportView, StressView
 
-__all__ = ["App", "create_app", "create_qa_app", "open_review_store", "main", "is_loopback", "address_warning",
+__all__ = ["App", "create_app", "create_page", "create_qa_app", "open_review_store", "main", "is_loopback", "address_warning",
            "warm_up"]
 
 TITLES = {
@@ -164,6 +165,50 @@ def create_app(*, demo: bool = True, db: str | None = None) -> App:
         app.schedule_demo()
         on_session_end(app.close)
     return app
+
+
+#: What a served page shows until its App is built (the browser has connected).
+LOADING_HTML = ("<div style='display:flex;gap:18px;align-items:baseline'><b style='font-size:1.3em'>hipfrac</b>"
+                "<span>two-level hip fracture risk in a sideways fall (research software)</span></div>"
+                "<div class='hipapp-loading' style='font-size:0.9em'>starting the session ...</div>")
+
+
+def create_page(*, demo: bool = True, db: str | None = None) -> pn.Column:
+    """A served page: a light shell at once, the App built once the browser has connected.
+
+    A plain GET (no browser follows: a crawler, a health check, a reload storm) then costs the server a few
+    Bokeh models and nothing else (issue 20).  When the browser's ``onload`` arrives, the App is built, put
+    into the page, and the demo patient is loaded on the next tick (the App's page is drawn first).
+    Outside a served session this is just the App in a Column.
+    """
+    _ensure_extension()
+    shell = pn.Column(pn.pane.HTML(LOADING_HTML, css_classes=["hipapp-header"], sizing_mode="stretch_width"),
+                      sizing_mode="stretch_width", css_classes=["hipapp-page"])
+    doc = pn.state.curdoc
+    if doc is None or doc.session_context is None:
+        shell.objects = [create_app(demo=demo, db=db)]
+        return shell
+    built: dict[str, App] = {}
+    closed = []
+
+    def close() -> None:
+        closed.append(True)
+        app = built.pop("app", None)
+        if app is not None:
+            app.close()
+
+    def build() -> None:
+        if closed or built:
+            return
+        app = built["app"] = App(demo=demo, db=None if db is None else str(db))
+        app._demo_scheduled = True  # loaded below, not by __panel__
+        shell.objects = [app.header, app.tabs]
+        if demo:  # on the next tick, in this session's document (the App's page is sent first)
+            pn.state.execute(app.load_demo_now, schedule=True)
+
+    on_session_end(close)
+    pn.state.onload(build)
+    return shell
 
 
 def create_qa_app(store, *, reviewer: str, store_name: str, image_root: str, patient_data: dict | None = None,
@@ -341,7 +386,7 @@ def _single_patient_pages(args):
     """The page factory of the single-patient app (a plain function: Panel serves functions, not partials)."""
 
     def pages():
-        return create_app(demo=args.demo, db=args.db)
+        return create_page(demo=args.demo, db=args.db)
 
     return pages
 
@@ -406,6 +451,7 @@ def main(argv=None) -> int:
         threaded=False,
         unused_session_lifetime_milliseconds=UNUSED_SESSION_LIFETIME_MS,
         check_unused_sessions_milliseconds=CHECK_UNUSED_SESSIONS_MS,
+        extra_patterns=[sessions_endpoint()],
         start=False,
     )
     install_stop_signals(server)  # after pn.serve, which sets its own SIGINT handler

@@ -14,21 +14,39 @@ browser connects).  Three rules keep the server small:
   and the freed heap is returned to the operating system (glibc's
   ``malloc_trim``; elsewhere nothing is done), so the server's resident
   memory falls back instead of staying at its peak.
-* **SIGTERM and SIGINT stop the server at once**: the event loop is stopped,
-  the ensemble process is killed (a queued ensemble is not worth finishing)
-  and the meshcat server with it.  ``benchmarks/bench_app_sessions.py``
-  measures all three.
+* **A plain GET builds almost nothing.**  The page served is a light shell
+  (:func:`hipapp.app.create_page`); the App with its six views is built when
+  the browser has connected, so a GET that no browser follows costs a few
+  Bokeh models, not a whole App.
+* **SIGTERM and SIGINT stop the server at once**: the ensemble process and
+  the meshcat server are killed, the event loop is stopped, and should the
+  loop still be busy (a long computation in it) :data:`STOP_GRACE_S` later,
+  the process exits there and then (``os._exit``).
+  ``benchmarks/bench_app_sessions.py`` measures all of it.
+
+The number of live sessions is served as JSON at :data:`SESSIONS_PATH`
+(``{"live": N}``), to loopback clients only (tests and the benchmark read it).
+
+Why the memory was not freed before (issue 20): the Patient and Report views
+share a history model kept per AppState in a ``WeakKeyDictionary``
+(:func:`hipapp.history.history_of`) whose value -- watched by those views --
+referred back to its key, so no session's App was ever collected;
+:meth:`hipapp.state.AppState.close` now removes the entry.
 """
 from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import json
 import logging
+import os
 import signal
+import threading
 from typing import Any, Callable
 
-__all__ = ["UNUSED_SESSION_LIFETIME_MS", "CHECK_UNUSED_SESSIONS_MS", "release_memory", "on_session_end",
-           "install_stop_signals", "stop_workers"]
+__all__ = ["UNUSED_SESSION_LIFETIME_MS", "CHECK_UNUSED_SESSIONS_MS", "STOP_GRACE_S", "SESSIONS_PATH",
+           "release_memory", "on_session_end", "live_sessions", "sessions_endpoint", "install_stop_signals",
+           "stop_workers"]
 
 log = logging.getLogger("hipapp")
 
@@ -37,6 +55,24 @@ log = logging.getLogger("hipapp")
 UNUSED_SESSION_LIFETIME_MS = 10_000
 #: How often the server looks for such sessions (ms).
 CHECK_UNUSED_SESSIONS_MS = 2_000
+#: After SIGTERM/SIGINT the event loop has this long (s) to stop before the process exits regardless.
+STOP_GRACE_S = 3.0
+#: The loopback-only JSON endpoint with the number of live sessions.
+SESSIONS_PATH = "/hipapp-sessions.json"
+
+_LIVE_LOCK = threading.Lock()
+_LIVE = 0
+
+
+def live_sessions() -> int:
+    """How many served sessions exist (created and not yet destroyed) in this process."""
+    return _LIVE
+
+
+def _count(delta: int) -> None:
+    global _LIVE
+    with _LIVE_LOCK:
+        _LIVE += delta
 
 
 def release_memory() -> bool:
@@ -59,11 +95,13 @@ def on_session_end(close: Callable[[], None]) -> None:
 
     if pn.state.curdoc is None or pn.state.curdoc.session_context is None:
         return
+    _count(+1)
 
     def destroyed(_context: Any) -> None:
         try:
             close()
         finally:
+            _count(-1)
             release_memory()
 
     pn.state.curdoc.on_session_destroyed(destroyed)
@@ -77,11 +115,52 @@ def stop_workers() -> None:
     viewer3d.shutdown()
 
 
-def install_stop_signals(server: Any) -> None:
-    """SIGTERM and SIGINT stop ``server``'s event loop from the loop itself (thread-safe, at once)."""
+def sessions_endpoint() -> tuple[str, Any]:
+    """The ``(pattern, handler)`` for ``pn.serve(extra_patterns=...)`` serving ``{"live": N}`` to loopback only."""
+    import ipaddress
+
+    from tornado.web import RequestHandler
+
+    class LiveSessions(RequestHandler):
+        def get(self) -> None:
+            try:
+                loopback = ipaddress.ip_address(self.request.remote_ip or "").is_loopback
+            except ValueError:
+                loopback = False
+            if not loopback:
+                self.set_status(403)
+                return
+            self.set_header("Content-Type", "application/json")
+            self.set_header("Cache-Control", "no-store")
+            self.write(json.dumps({"live": live_sessions()}))
+
+    return SESSIONS_PATH, LiveSessions
+
+
+def install_stop_signals(server: Any, *, grace_s: float = STOP_GRACE_S) -> None:
+    """SIGTERM and SIGINT kill the workers, stop ``server``'s event loop, and exit after ``grace_s`` regardless.
+
+    The handler runs in the main thread (the loop's) between two Python
+    bytecodes; the loop stops when its current callback returns.  A watchdog
+    thread ends the process with ``os._exit`` if it has not exited
+    ``grace_s`` later (a long computation in a callback, a thread pool's
+    worker still busy at interpreter exit).
+    """
     def stop(signum: int, _frame: Any) -> None:
         log.info("hipapp: signal %d, stopping", signum)
-        server.io_loop.asyncio_loop.call_soon_threadsafe(server.io_loop.stop)
+        threading.Thread(target=_watchdog, args=(grace_s,), name="hipapp-stop-watchdog", daemon=True).start()
+        try:
+            stop_workers()
+        finally:
+            server.io_loop.asyncio_loop.call_soon_threadsafe(server.io_loop.stop)
 
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, stop)
+
+
+def _watchdog(grace_s: float) -> None:
+    threading.Event().wait(grace_s)
+    try:
+        stop_workers()  # idempotent: already done unless the first attempt failed
+    finally:
+        os._exit(0)

@@ -210,8 +210,13 @@ class AppState(PatientInputs, CorrectionInputs, FallInputs, ReportInputs):
 
     def close(self) -> None:
         """The session has ended: stop its ensemble and drop its stage graph (images, meshes, FE results)."""
+        from . import history
+
         self._ensemble.close()
         self.graph.clear()
+        # the history model is kept per state in a WeakKeyDictionary whose value (watched by the session's
+        # Patient and Report views) refers back to this state: the entry would keep the whole session alive
+        history._BY_STATE.pop(self, None)
 
     # ------------------------------------------------------------- computation
     def _on_input(self, *events):
