@@ -65,6 +65,19 @@ class Sampler:
         return self.peak
 
 
+def live_sessions(url: str) -> str:
+    """The server's live-session count (``hipapp.sessions.SESSIONS_PATH``), or "?" when unreadable."""
+    import json
+
+    from hipapp.sessions import SESSIONS_PATH
+
+    try:
+        with urllib.request.urlopen(url.rstrip("/") + SESSIONS_PATH, timeout=30) as r:
+            return str(json.loads(r.read())["live"])
+    except (OSError, ValueError, KeyError):
+        return "?"
+
+
 def plain_gets(url: str, n: int, threads: int = 8) -> list[float]:
     """``n`` plain GETs of ``url`` (``threads`` at a time); each one's duration (s)."""
     def one(_: int) -> float:
@@ -118,20 +131,24 @@ def main(argv=None) -> None:
         gets = plain_gets(server.url, args.gets)
         time.sleep(args.settle)
         peak_get, settled_get = s.stop(), rss_mb(pid)
+        live_get = live_sessions(server.url)
         rows += [("memory at start (MB)", f"{start:.0f}", "-"),
                  (f"memory peak, {args.gets} plain GETs (MB)", f"{peak_get:.0f}", "-"),
                  (f"memory {args.settle:.0f} s after the GETs (MB)", f"{settled_get:.0f}",
                   f"<= {start + 150:.0f} (start + 150)"),
+                 ("live sessions then", live_get, "0"),
                  ("plain GET, median / max (s)", f"{statistics.median(gets):.2f} / {max(gets):.2f}", "-")]
         s = Sampler(pid)
         t_demo = browser_sessions(server.url, args.browsers) if args.browsers else [float("nan")]
         time.sleep(args.settle if args.browsers else 0.0)
         peak_b, settled_b = s.stop(), rss_mb(pid)
+        live_b = live_sessions(server.url)
         rows += [(f"{args.browsers} sessions: demo shown, median / max (s)",
                   f"{statistics.median(t_demo):.1f} / {max(t_demo):.1f}", "max <= 10 s"),
                  (f"memory peak, {args.browsers} sessions (MB)", f"{peak_b:.0f}", "-"),
                  (f"memory {args.settle:.0f} s after they closed (MB)", f"{settled_b:.0f}",
-                  f"<= {start + 150:.0f} (start + 150)")]
+                  f"<= {start + 150:.0f} (start + 150)"),
+                 ("live sessions then", live_b, "0")]
         t0 = time.perf_counter()
         server.proc.send_signal(signal.SIGTERM)
         try:
