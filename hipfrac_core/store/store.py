@@ -44,12 +44,13 @@ One :class:`Store` object over a SQLite file or a PostgreSQL database
   file, pseudonyms unchanged); a newer store is refused.
 
 >>> import tempfile, pathlib
+>>> from hipfrac_core.store.schema import SCHEMA_VERSION
 >>> with tempfile.TemporaryDirectory() as d:
 ...     s = Store(pathlib.Path(d) / "h.sqlite", key_file=pathlib.Path(d) / "h.key")  # the key: not in h.sqlite
 ...     k = s.add_patient(patient_id="PAT-1")
-...     (k.startswith("hmac-"), k == s.patient_key("PAT-1"), s.schema_version, oct((pathlib.Path(d) / "h.key").stat().st_mode & 0o777))
+...     (k.startswith("hmac-"), k == s.patient_key("PAT-1"), s.schema_version == SCHEMA_VERSION, oct((pathlib.Path(d) / "h.key").stat().st_mode & 0o777))
 ...     s.close()
-(True, True, 3, '0o600')
+(True, True, True, '0o600')
 """
 from __future__ import annotations
 

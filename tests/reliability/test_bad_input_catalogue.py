@@ -176,7 +176,7 @@ def _cases() -> list[Case]:
         Case(R, "cohort manifest hip = big.png (patient fails, run goes on)",
              lambda d, i: _cohort(_manifest(d, [f"P1,{copy_input(i, 'big_png', d)},female,1.6,62,0.5"],
                                             header=MANIFEST_HEADER + ",hip_spacing_mm"), "--no-stats"),
-             r"big\.png.*(24 million|6000)", code=3, check=_expect_failed_cohort(1, 1)),
+             r"<hip image>.*(24 million|6000)", code=3, check=_expect_failed_cohort(1, 1)),
         Case(R, "GUI upload hip big.png",
              lambda d, i: ["hip", copy_input(i, "big_png", d)], **big, gui=True),
         Case(R, "segment deflated 15000x15000 16-bit DICOM",
@@ -241,7 +241,7 @@ def _cases() -> list[Case]:
         Case(R, "every patient's image is junk, statistics on",
              lambda d, i: _cohort(_manifest(d, [f"P1,{_write(d, 'junk1.dcm', b'junk' * 50)},female,1.6,62",
                                                 f"P2,{_write(d, 'junk2.dcm', b'junk' * 50)},male,1.8,80"])),
-             r"junk[12]\.dcm", code=3, check=_expect_failed_cohort(2, 2, stats_message=True)),
+             r"<hip image>", code=3, check=_expect_failed_cohort(2, 2, stats_message=True)),
     ]
 
     # ---- no tracebacks: DICOM tags with junk values ------------------------------------------
@@ -440,7 +440,7 @@ def _cases() -> list[Case]:
              lambda d, i: _cohort(_manifest(d, [f"P1,{copy_input(i, 'hip', d)},female,1.6,62",
                                                 f"P2,{_write(d, 'junk.dcm', b'junk' * 50)},female,1.6,62"]),
                                   "--no-stats", "--no-nonsubject-specific"),
-             r"junk\.dcm", code=3, check=_expect_failed_cohort(1, 2)),
+             r"<hip image>", code=3, check=_expect_failed_cohort(1, 2)),
         Case(R, "every patient succeeds: exit 0",
              lambda d, i: _cohort(_manifest(d, [f"P1,{copy_input(i, 'hip', d)},female,1.6,62"]),
                                   "--no-stats", "--no-nonsubject-specific"),

@@ -124,7 +124,8 @@ def pg_secret(pg_server):
     wrong password is refused as on a real server.  Skipped when the server's
     configuration file cannot be written (``HIPFRAC_TEST_PG_URL`` elsewhere).
     """
-    role, name = "hipfrac_pw", f"hipfrac_pw_{uuid.uuid4().hex[:8]}"
+    # one role per pytest worker: under xdist every worker runs this session fixture on the one server
+    role = name = f"hipfrac_pw_{uuid.uuid4().hex[:8]}"
     admin = create_engine(pg_server, isolation_level="AUTOCOMMIT")
     try:
         with admin.connect() as c:
