@@ -23,6 +23,7 @@ import argparse
 import os
 import signal
 import statistics
+import subprocess
 import sys
 import tempfile
 import threading
@@ -154,7 +155,7 @@ def main(argv=None) -> None:
         try:
             server.proc.wait(timeout=30)
             t_term = f"{time.perf_counter() - t0:.2f}"
-        except Exception:
+        except subprocess.TimeoutExpired:
             t_term = "> 30 (killed)"
         rows.append(("SIGTERM -> exit (s)", t_term, "<= 5 s"))
     finally:

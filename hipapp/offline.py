@@ -77,7 +77,7 @@ def in_notebook() -> bool:
         return False
     try:
         ip = sys.modules["IPython"].get_ipython()
-    except Exception:
+    except AttributeError:  # an IPython too old or too stubbed to have get_ipython: not a kernel
         return False
     return ip is not None and getattr(ip, "kernel", None) is not None
 
@@ -158,14 +158,14 @@ def inline_notebook() -> None:
         if dist_url == resources.CDN_DIST:
             try:
                 url = stylesheet.url
-            except Exception:
+            except AttributeError:  # a stylesheet without a url (inline text): nothing to fetch, leave it to Panel
                 url = None
             data = _css_data_url(url) if isinstance(url, str) else None
             if data is not None:
                 try:
                     stylesheet.url = data
-                except Exception:
-                    pass
+                except (AttributeError, ValueError):  # a read-only or validating model refuses a data: URL
+                    return original(stylesheet, dist_url)
                 return
         return original(stylesheet, dist_url)
 
