@@ -33,15 +33,38 @@ held -- puts the value columns into the source if they are missing or
 stale.  Before the first plot exists, :meth:`DragHandles.send` only stores
 the new positions (the plot, when built, reads them); after it, it sends
 them as a stream event.
+
+Why a pause before moving must still be a drag
+----------------------------------------------
+BokehJS 3 sorts a pointer gesture by its first 300 ms
+(``UIGestures.press_threshold`` in ``core/ui_gestures``): a pointer held
+down that has not yet moved 5 px by then becomes a *press*, and every later
+move of that gesture is ignored (the ``"pressing"`` phase of
+``UIGestures._pointer_move``).  So a clinician who presses on the cyan dot,
+pauses to aim, then drags, moved nothing, and nothing said so; the same
+happened to the browser tests whenever a loaded machine made the first
+5 px of a drag slower than 300 ms.  No tool of hipapp's plots uses press
+gestures, so the figure that carries the handles sets the page's press
+threshold out of reach, before any press on it can start: when its canvas is
+first laid out (``inner_width`` set by the browser) and whenever the pointer
+enters it (which precedes every press, touch included).
 """
 from __future__ import annotations
 
 from typing import Any, Callable
 
 import holoviews as hv
+from bokeh.models import CustomJS
 from holoviews.core.util import dimension_sanitizer
 
-__all__ = ["DragHandles"]
+__all__ = ["DragHandles", "HOLD_THEN_DRAG_JS"]
+
+#: Browser code: a pointer held still before it moves is still a drag (see the module doc).  The
+#: threshold is a static of BokehJS's gesture recogniser, read when each press starts.
+HOLD_THEN_DRAG_JS = """
+const gestures = Bokeh.require("core/ui_gestures").UIGestures;
+gestures.press_threshold = 2147483647;  // ms: longer than any hand holds still (the largest setTimeout delay)
+"""
 
 
 class DragHandles:
@@ -80,6 +103,7 @@ class DragHandles:
     def _keep_value_columns(self, plot, element) -> None:
         """Plot hook (after each build or update, the document locked): the source holds the value columns."""
         self.rendered = True
+        _hold_then_drag(plot.state)
         source = plot.handles.get("source")
         if source is None:
             return
@@ -95,3 +119,13 @@ class DragHandles:
             self.pipe.send(data)
         else:
             self.pipe.update(data=data)
+
+
+def _hold_then_drag(figure) -> None:
+    """Make a pause before moving a drag on ``figure``'s page (see the module doc); once per figure."""
+    if any(getattr(cb, "tags", None) == ["hipapp-hold-then-drag"]
+           for cb in figure.js_event_callbacks.get("mouseenter", [])):
+        return
+    # one CustomJS per figure and trigger: a Bokeh model belongs to one document only
+    figure.js_on_event("mouseenter", CustomJS(code=HOLD_THEN_DRAG_JS, tags=["hipapp-hold-then-drag"]))
+    figure.js_on_change("inner_width", CustomJS(code=HOLD_THEN_DRAG_JS))

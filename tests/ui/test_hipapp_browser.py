@@ -65,10 +65,12 @@ _TO_SCREEN = """([name, x, y]) => {
 }"""
 
 
-def mouse_drag(page, sx, sy, dx_px, dy_px, steps=10):
-    """Press at (sx, sy) screen px, move by (dx_px, dy_px) in ``steps`` moves (as a hand does), release."""
+def mouse_drag(page, sx, sy, dx_px, dy_px, steps=10, hold_s=0.0):
+    """Press at (sx, sy) screen px, hold still ``hold_s`` s, move by (dx_px, dy_px) in ``steps`` moves (as a
+    hand does), release."""
     page.mouse.move(sx, sy)
     page.mouse.down()
+    time.sleep(hold_s)
     for k in range(1, steps + 1):
         page.mouse.move(sx + dx_px * k / steps, sy + dy_px * k / steps)
         time.sleep(0.03)
@@ -258,6 +260,23 @@ def test_drag_right_after_the_page_loads_is_recorded(page, app_server, artifacts
     log = _log_since(app_server, log_start)
     # no drag failed on the server: Bokeh's lock error, or any error in HoloViews' stream callback
     assert "_pending_writes" not in log and "process_on_change" not in log, log[-5000:]
+
+
+def test_a_drag_after_a_pause_on_the_handle_is_recorded(page, app_server, artifacts):
+    """Issue 20: pressing on the head centre, holding still to aim (1 s), then dragging, is a correction.
+
+    BokehJS takes a pointer held still for 300 ms for a press and ignores its moves (see
+    hipapp.views.handles); before the page raised that threshold this drag moved nothing, every time, and
+    a loaded machine did the same to quick drags whose first 5 px took longer than 300 ms.
+    """
+    from test_hipapp_qa_browser import drag_head_centre
+
+    tab(page, "2 Contour")
+    page.wait_for_selector(".hipapp-contour-summary >> text=Neck-shaft angle", timeout=90_000)
+    first = drag_head_centre(page, 18, 0, hold_s=1.0)
+    second = drag_head_centre(page, 0, 15, hold_s=1.0)  # the next one too
+    assert second != pytest.approx(first, abs=0.5)
+    assert page.app_errors == [], page.app_errors
 
 
 def _log_size(server) -> int:

@@ -92,15 +92,16 @@ def wait_handle_at(page, x, y, timeout=30.0):
     raise AssertionError(f"the head-centre handle did not move to ({x}, {y}): {pos}")
 
 
-def drag_head_centre(page, dx_px=14, dy_px=10, timeout=60.0):
-    """Drag the head centre by (dx_px, dy_px) screen px; wait until the boxes and the corrections list show it.
+def drag_head_centre(page, dx_px=14, dy_px=10, timeout=60.0, hold_s=0.0):
+    """Drag the head centre by (dx_px, dy_px) screen px (after holding still ``hold_s`` s on it); wait until
+    the boxes and the corrections list show it.
 
     Returns the head circle the boxes show (two decimals; the corrections list has one).
     """
     hx, hy, hr = head_inputs(page)
     wait_handle_at(page, hx, hy)
     sx, sy, px_per_unit = page.evaluate(_TO_SCREEN, ["hip-contour", hx, hy])
-    mouse_drag(page, sx, sy, dx_px, dy_px)
+    mouse_drag(page, sx, sy, dx_px, dy_px, hold_s=hold_s)
     deadline = time.time() + timeout
     shown = head_inputs(page)
     while abs(shown[0] - hx) < 0.5 and abs(shown[1] - hy) < 0.5 and time.time() < deadline:
