@@ -44,6 +44,9 @@ __all__ = [
     "REFERENCE_SPAN_MM",
     "UNCERTAIN_ANGLE_DEG",
     "axis_uncertainty",
+    "MIDPOINT_PRECISION_PX",
+    "SHAFT_CURVATURE_PRIOR_PER_MM",
+    "UNSEEN_CURVATURE_FRACTION",
 ]
 
 
@@ -162,10 +165,12 @@ def section_chord(contour, point, direction):
 #: that the shortest accepted full straight shaft (14 mm above the cut, less 3 mm at each end) gives.
 N_SHAFT_SECTIONS = 6
 MIN_SECTION_SPACING_MM = 1.6
-#: Straight shaft (mm) the axis is meant to rest on: a standard hip field shows about 40 mm of
-#: straight shaft below the lesser trochanter (the phantoms 39 mm, the CT femurs 27-37 mm).  A curved
+#: Straight shaft (mm) the axis is meant to rest on: a standard hip field shows 25-40 mm of straight
+#: shaft below the lesser trochanter (the phantoms 32-39 mm, the CT femurs projected in a 170 mm field
+#: 25-27 mm (LHDL) and 39-40 mm (VAKHUM)); 37 mm, so that neither CT femur's full field is reported
+#: uncertain for lacking shaft it does not have (assumption, no thesis source).  A curved
 #: shaft's axis over a shorter stretch points along its tangent higher up (see :func:`axis_uncertainty`).
-REFERENCE_SPAN_MM = 40.0
+REFERENCE_SPAN_MM = 37.0
 #: The shaft's flare below the lesser trochanter: where its width grows faster than FLARE_SLOPE (mm per
 #: mm along the shaft, over FLARE_WINDOW_MM), on a shaft whose straight stretch tapers by more than
 #: TAPER_SLOPE.  Chosen between a diaphysis's taper (about 0.03 mm/mm on the VAKHUM CT femur's width
@@ -177,6 +182,20 @@ TAPER_SLOPE = 0.01
 #: A neck-shaft angle whose standard uncertainty exceeds this (deg; half the segmentation's 2 deg
 #: acceptance tolerance) is reported as uncertain (a warning and the QA flag ``angle_uncertain``).
 UNCERTAIN_ANGLE_DEG = 1.0
+#: Smallest standard error of one shaft midpoint (pixels): each edge of the outline is known to a
+#: pixel -- its staircase along the grid is uniform within one, standard deviation 1/sqrt(12) px
+#: (assumption: the outline's sub-pixel interpolation gains nothing on a sampled edge) -- and the
+#: midpoint averages two edges: 1/sqrt(24) px.
+MIDPOINT_PRECISION_PX = 1.0 / np.sqrt(24.0)
+#: Prior standard deviation of the shaft's curvature in the image (1/mm) below the lesser trochanter:
+#: 1 / (250 mm).  Assumption, no thesis source: the CT femurs' shafts turn their axes by 0.06-0.12 deg
+#: per mm of field lost (projected as the phantoms are), curvatures of 1/450-1/220 per mm.
+SHAFT_CURVATURE_PRIOR_PER_MM = 1.0 / 250.0
+#: The curvature of the shaft a short field loses (below its end) is not measured: it is the visible
+#: stretch's plus an independent part of standard deviation UNSEEN_CURVATURE_FRACTION times the prior.
+#: Assumption, no thesis source: on the VAKHUM CT femur the upper shaft a 20-30 mm shorter field keeps
+#: looks straight (curvature under 1/1000 per mm) while the lower shaft it loses bends (1/250 per mm).
+UNSEEN_CURVATURE_FRACTION = 0.5
 
 
 def shaft_axis(contour, cut_point, s_dir, *, spacing_mm: float, n_sections: int = N_SHAFT_SECTIONS,
@@ -270,7 +289,8 @@ def shaft_axis(contour, cut_point, s_dir, *, spacing_mm: float, n_sections: int 
         q = c + np.dot(q - c, s) * s  # keep the cut centre on the new axis
     span = (us[-1] - us[0]) * h
     dense = (u >= lo) & (u <= us[-1]) & np.all(np.isfinite(ends), axis=(1, 2)) & clean
-    unc = axis_uncertainty(u[dense] * h, (ends[dense].mean(axis=1) - q) @ l * h, span)
+    unc = axis_uncertainty(u[dense] * h, (ends[dense].mean(axis=1) - q) @ l * h, span,
+                           precision_mm=MIDPOINT_PRECISION_PX * h)
     return {"point": c, "s": s, "midpoints": mids, "sections": secs,
             "widths_px": np.hypot(*(secs[:, 1] - secs[:, 0]).T), "n_used": int(len(us)), "n_planned": int(n),
             "straight_px": float(u_top),
@@ -308,56 +328,94 @@ def _move_off_inpainted(us, u, clean, reach):
     return np.asarray(out)
 
 
-def axis_uncertainty(u_mm, offset_mm, span_mm: float) -> float:
+def axis_uncertainty(u_mm, offset_mm, span_mm: float, *, precision_mm: float = 0.0) -> float:
     """Standard uncertainty (deg) of the shaft axis's direction from the shaft midpoints it rests on.
 
     ``offset_mm`` are the midpoints' distances from the axis at ``u_mm``
-    above the cut (every millimetre of the straight shaft).  Two parts,
-    added in quadrature:
+    above the cut (every millimetre of the straight shaft); ``precision_mm``
+    the smallest standard error of one midpoint (the outline's own
+    precision, :data:`MIDPOINT_PRECISION_PX` pixels in :func:`shaft_axis`).
+    Two parts, added in quadrature:
 
     * the line fit's own: the standard error of the slope of a straight
-      line through them (least squares, ``sigma / sqrt(sum (u - mean u)^2)``);
+      line through the midpoints (least squares, ``sigma / sqrt(sum (u -
+      mean u)^2)``, ``sigma`` the residuals' standard deviation but at least
+      ``precision_mm``);
     * the shaft's bend, as a short field changes the axis: the field's end
       removes shaft from below while the stretch's top stays where the
-      shaft starts to flare, so the axis turns as the stretch's distal end
-      moves.  That rate is measured on the visible stretch itself: the
-      slope over its upper two thirds less the slope over all of it,
-      divided by twice the shift of the stretch's middle (rad per mm of
-      field lost: the middle moves by half of it), extrapolated over the
-      stretch missing from :data:`REFERENCE_SPAN_MM`, with its own standard
-      error (nested least-squares fits: their variances subtract).  On a
-      circular arc of curvature ``kappa`` the rate is ``kappa / 2`` (a
-      chord's direction is the tangent at its middle); a shaft whose bend
-      grows towards the trochanters -- the CT femurs' -- shows the larger
-      rate of its upper stretch, the one a short field keeps.  (A
-      quadratic's single curvature averaged that growth away.)
+      shaft starts to flare.  A line through the midpoints of an arc of
+      curvature ``kappa`` points along the tangent at its middle, and losing
+      ``L_ref - L`` mm below moves the middle by half of it: the axis turns
+      by ``kappa (L_ref - L) / 2`` rad against one resting on
+      :data:`REFERENCE_SPAN_MM` (small angles; thesis Section 5.1 defines the
+      axis by the sections' midpoints, this is its geometry on an arc).
+      ``kappa`` is twice the quadratic coefficient of a parabola through the
+      midpoints, with its standard error from the same ``sigma`` (least
+      squares); it is combined with a prior -- zero mean, standard deviation
+      :data:`SHAFT_CURVATURE_PRIOR_PER_MM` -- by inverse-variance weighting
+      (a normal prior and a normal measurement; assumption: a shaft's bend
+      in the image is unknown until the midpoints resolve it), and the term
+      is ``(L_ref - L) / 2 * sqrt(kappa_post^2 + var_post + (f kappa_0)^2)``:
+      the expected turn and its spread, the last part for the lost shaft's
+      own bend, which the visible stretch does not show
+      (:data:`UNSEEN_CURVATURE_FRACTION` ``f`` of the prior ``kappa_0``).
 
-    With too few midpoints (fewer than 6: a stretch of a few millimetres)
-    neither part can be measured: the direction is then not known to
-    within the segmentation's 2 deg tolerance, and that is what is
-    returned (``2 * UNCERTAIN_ANGLE_DEG``).
+    Why the prior and the floor: on a short stretch the bend's sagitta
+    (``L^2 / (8 R)``: 0.04 mm over 10 mm of an R = 300 mm shaft) lies below
+    the outline's precision, and the outline's error is systematic (a
+    staircase along the pixel grid), so the midpoints' scatter about a line
+    can be a few micrometres while the curvature read from them is a fifth of
+    the truth.  The residuals alone then state a confident axis (0.6 deg for
+    a 3.1 deg tilt).  With the floor, a stretch too short to resolve the bend
+    falls back on the prior, and reports the bend a shaft may have.
     """
     u = np.asarray(u_mm, float)
     d = np.asarray(offset_mm, float)
-    if len(u) < 6 or np.ptp(u) <= 0:
-        return 2.0 * UNCERTAIN_ANGLE_DEG
-    slope, se_slope = _slope(u, d)
+    if len(u) < 2 or np.ptp(u) <= 0:
+        # no stretch of midpoints (sections moved off inpainted marks): the two sections' own spread
+        u, d = np.array([0.0, max(float(span_mm), 1.0)]), np.zeros(2)
+    uc = u - u.mean()
+    sxx = float(np.sum(uc**2))
+    if len(u) >= 3:
+        lin, res, *_ = np.polyfit(uc, d, 1, full=True)
+        sigma = np.sqrt(float(res[0]) / (len(u) - 2)) if len(res) else 0.0
+    else:
+        sigma = 0.0
+    se_slope = max(sigma, precision_mm) / np.sqrt(sxx)
     missing = max(REFERENCE_SPAN_MM - float(span_mm), 0.0)
-    drop = np.ptp(u) / 3.0
-    upper = u >= u.min() + drop
-    if missing <= 0.0 or upper.sum() < 3:
+    if missing <= 0.0:
         return float(np.degrees(se_slope))
-    slope_up, se_up = _slope(u[upper], d[upper])
-    # the chord turns with its middle: dropping the lowest third moved the middle by `shift`, losing
-    # `missing` below moves it by missing / 2
-    shift = float(u[upper].mean() - u.mean())
-    rate = (slope_up - slope) / (2.0 * shift)  # rad per mm of field lost (small angles)
-    se_rate = np.sqrt(max(se_up**2 - se_slope**2, 0.0)) / (2.0 * shift)
-    return float(np.degrees(np.sqrt(se_slope**2 + (rate * missing) ** 2 + (se_rate * missing) ** 2)))
+    k0 = SHAFT_CURVATURE_PRIOR_PER_MM
+    if len(u) >= 4:
+        A = np.column_stack([np.ones_like(uc), uc, uc**2])
+        coef, res2, *_ = np.linalg.lstsq(A, d, rcond=None)
+        sig2 = np.sqrt(float(res2[0]) / (len(u) - 3)) if len(res2) and len(u) > 3 else 0.0
+        sig2 = max(sig2 * _serial_inflation(d - A @ coef), precision_mm)
+        kappa = 2.0 * float(coef[2])
+        se_kappa = 2.0 * sig2 * float(np.sqrt(np.linalg.inv(A.T @ A)[2, 2]))
+        if se_kappa > 0.0:
+            w = k0**2 / (k0**2 + se_kappa**2)
+            k_post, var_post = w * kappa, w * se_kappa**2
+        else:
+            k_post, var_post = kappa, 0.0
+    else:
+        k_post, var_post = 0.0, k0**2
+    # the shaft lost below the field is not seen: its curvature may differ from the visible stretch's
+    bend = 0.5 * missing * np.sqrt(k_post**2 + var_post + (UNSEEN_CURVATURE_FRACTION * k0) ** 2)
+    return float(np.degrees(np.sqrt(se_slope**2 + bend**2)))
 
 
-def _slope(u, d):
-    """Least-squares slope of ``d`` on ``u`` and its standard error (units of d per unit of u)."""
-    lin, res, *_ = np.polyfit(u, d, 1, full=True)
-    sigma = np.sqrt(float(res[0]) / (len(u) - 2)) if len(res) and len(u) > 2 else 0.0
-    return float(lin[0]), float(sigma / np.sqrt(np.sum((u - u.mean()) ** 2)))
+def _serial_inflation(r) -> float:
+    """Factor on a standard error for residuals ``r`` correlated from one millimetre to the next.
+
+    Lag-1 autocorrelation ``rho`` (clipped to 0-0.9): ``sqrt((1 + rho) / (1 - rho))``, the
+    variance inflation of a mean of AR(1) errors (effective sample size ``n (1 - rho) / (1 + rho)``;
+    e.g. Zwiers and von Storch, J. Climate 1995;8:336-351).  A shaft's midpoints err smoothly
+    (the outline's staircase, a bone's ridges), not independently millimetre by millimetre.
+    """
+    r = np.asarray(r, float) - float(np.mean(r))
+    den = float(np.sum(r**2))
+    if len(r) < 4 or den <= 0.0:
+        return 1.0
+    rho = min(max(float(np.sum(r[1:] * r[:-1])) / den, 0.0), 0.9)
+    return float(np.sqrt((1.0 + rho) / (1.0 - rho)))
