@@ -180,7 +180,11 @@ class FemurGeometry:
         when the field ends a short way below the lesser trochanter).
     neck_shaft_angle_uncertainty_deg : float or None
         Standard uncertainty of the neck-shaft angle from the shaft axis (deg;
-        :func:`hipfrac_core.femur.axes.axis_uncertainty`).
+        :func:`hipfrac_core.femur.axes.axis_uncertainty`): the line fit's
+        error and the turn a bent shaft's axis makes against one resting on
+        :data:`hipfrac_core.femur.axes.REFERENCE_SPAN_MM` of straight shaft.
+        Above 1 deg the angle is reported as uncertain (a warning and the
+        QA flag ``angle_uncertain``).
     marks_inpainted : mapping or None
         Burned-in marks filled by inpainting: ``image_fraction``,
         ``head_fraction`` and ``neck_fraction`` (shares of the image, head

@@ -64,7 +64,10 @@ Checks (``code``: evidence)
 ``angle_uncertain``
     the neck-shaft angle's standard uncertainty (deg,
     ``FemurGeometry.neck_shaft_angle_uncertainty_deg``): a shaft axis
-    resting on a short stretch of a bent shaft;
+    resting on a short stretch of a bent shaft, or on a stretch too short
+    to show whether the shaft the field lost bends
+    (:func:`hipfrac_core.femur.axes.axis_uncertainty`); twice it covers
+    the angle's move from the full field on bent phantom shafts;
 ``contour_self_intersection``
     the outline crosses itself (count of crossing edge pairs);
 ``head_contour_asymmetry``

@@ -57,6 +57,9 @@ def test_a_stretch_too_short_to_show_the_bend_reports_the_prior(span_mm):
     got = axis_uncertainty(u, np.zeros_like(u), span_mm, precision_mm=50.0)
     bend = _turn_deg(REFERENCE_SPAN_MM - span_mm, SHAFT_CURVATURE_PRIOR_PER_MM**2)
     assert got >= bend * 0.95
+    # no midpoints at all (sections moved off inpainted marks): still the prior's bend, never confident
+    none = axis_uncertainty(np.zeros(0), np.zeros(0), span_mm, precision_mm=0.1)
+    assert np.isfinite(none) and none >= _turn_deg(REFERENCE_SPAN_MM - span_mm, SHAFT_CURVATURE_PRIOR_PER_MM**2)
     # and a precise straight stretch as short shows no bend of its own: only the unseen part remains
     if len(u) >= 4:
         assert axis_uncertainty(u, np.zeros_like(u), span_mm, precision_mm=1e-6) == pytest.approx(
