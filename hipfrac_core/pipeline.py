@@ -28,7 +28,7 @@ from hipfrac_core.body.from_dxa import WholeBodyEstimate, body_from_whole_body
 from hipfrac_core.body.level import BodyLevelOptions, BodyLevelResult, run_body_level
 from hipfrac_core.body.route import BodySetup, body_setup
 from hipfrac_core.errors import AssessmentFailed, CalibrationError
-from hipfrac_core.femur.analysis import FEResult, run_femur_fe
+from hipfrac_core.femur.analysis import FEResult, FEWorkspace, run_femur_fe
 from hipfrac_core.femur.geometry import FemurGeometry
 from hipfrac_core.femur.mesh import FemurMesh
 from hipfrac_core.femur.segmentation import segment_femur
@@ -168,7 +168,7 @@ def load_cases(body: BodyStage, *, nonsubject_specific: bool = True) -> dict[str
 
 def fe_stage(hip: DXAImage, geometry: FemurGeometry, load: LoadCase, *, fe: FEOptions | None = None,
              neck_abmd_g_cm2: float | None = None, calibration: Any = None, mesh: FemurMesh | None = None,
-             progress: bool | None = None) -> FEResult:
+             progress: bool | None = None, workspace: FEWorkspace | None = None) -> FEResult:
     """FE stress and FRI of one load case (Sections 5.2-5.5) with the case's :class:`~hipfrac_core.options.FEOptions`.
 
     ``neck_abmd_g_cm2`` (a reported neck aBMD, g/cm^2) or ``calibration`` (a
@@ -177,13 +177,15 @@ def fe_stage(hip: DXAImage, geometry: FemurGeometry, load: LoadCase, *, fe: FEOp
     reported neck aBMD calibrates only an image that is not calibrated
     already (:func:`calibrating_abmd`; ``run_femur_fe`` applies the rule): for
     a calibrated image it is the T-score's value alone (:func:`neck_abmd`),
-    never a rescaling of the scanner's own aBMD map.
+    never a rescaling of the scanner's own aBMD map.  ``workspace`` shares the
+    mesh, material, stiffness and its factorisations with the case's other
+    load cases (:class:`~hipfrac_core.femur.analysis.FEWorkspace`).
     """
     fe = fe if fe is not None else FEOptions()
     return run_femur_fe(hip, geometry, impact_force_n=float(load.impact_force_n), joint_force_n=load.joint_force_n,
                         case=load.case, element=fe.element, max_area_mm2=fe.max_area_mm2,
                         neck_abmd_g_cm2=neck_abmd_g_cm2, calibration=calibration, yield_law=fe.yield_law, mesh=mesh,
-                        progress=progress, load_model=fe.load_model)
+                        progress=progress, load_model=fe.load_model, workspace=workspace)
 
 
 def calibrating_abmd(reported_g_cm2: float | None, hip: DXAImage) -> float | None:
@@ -234,7 +236,7 @@ def femur_stage(hip: DXAImage, body: BodyStage, *, corrections: Mapping[str, Any
     """Segmentation, then FE for every load case of ``body``, then neck aBMD and T-score.
 
     ``segment`` and ``solve`` have the signatures of :func:`segment_stage` and
-    :func:`fe_stage`; the stage graph (:class:`hipfrac_core.stages.StageGraph`)
+    :func:`fe_stage` (``solve`` is handed the cases' one ``workspace``); the stage graph (:class:`hipfrac_core.stages.StageGraph`)
     hands in its memoised ones.
     """
     warnings: list[str] = []
@@ -247,9 +249,10 @@ def femur_stage(hip: DXAImage, body: BodyStage, *, corrections: Mapping[str, Any
     cases = load_cases(body, nonsubject_specific=nonsubject_specific)
     results: dict[str, FEResult] = {}
     mesh = None
+    workspace = FEWorkspace()  # the cases share mesh, material, stiffness and factorisations (bitwise the same)
     for name, load in cases.items():
         try:
-            res = solve(hip, geom, load, fe=fe, neck_abmd_g_cm2=neck_abmd_g_cm2, mesh=mesh)
+            res = solve(hip, geom, load, fe=fe, neck_abmd_g_cm2=neck_abmd_g_cm2, mesh=mesh, workspace=workspace)
         except CalibrationError as e:
             return FemurStage(ok=False, geometry=geom, loads=cases, failed_step="calibration", reason=str(e),
                               warnings=tuple(warnings))

@@ -208,8 +208,12 @@ class StageGraph:
         return self.memo("segmentation", self._segmentation_key(case, corrected), lambda: segment_stage(
             hip, side=case.options.side, corrections=corr))
 
-    def fe(self, case: CaseInputs, load: "LoadCase", *, mesh: Any = None) -> "FEResult":
-        """The FE result of one load case on the case's corrected segmentation (Sections 5.2-5.5)."""
+    def fe(self, case: CaseInputs, load: "LoadCase", *, mesh: Any = None, workspace: Any = None) -> "FEResult":
+        """The FE result of one load case on the case's corrected segmentation (Sections 5.2-5.5).
+
+        ``mesh`` and ``workspace`` (:class:`~hipfrac_core.femur.analysis.FEWorkspace`)
+        share the work of the case's other load cases; they do not change the result.
+        """
         from hipfrac_core.pipeline import fe_stage
 
         hip = self._hip_image(case)
@@ -218,7 +222,7 @@ class StageGraph:
                "fe": case.options.fe.flat(), "neck_abmd_g_cm2": case.patient.neck_abmd_g_cm2}
         return self.memo("fe", key, lambda: fe_stage(hip, geom, load, fe=case.options.fe,
                                                     neck_abmd_g_cm2=case.patient.neck_abmd_g_cm2, mesh=mesh,
-                                                    progress=False))
+                                                    progress=False, workspace=workspace))
 
     def femur(self, case: CaseInputs, body: "BodyStage", *, tick: Callable[[str], None] | None = None
               ) -> "FemurStage":
@@ -232,7 +236,7 @@ class StageGraph:
             return self.segmentation(case)
 
         def solve(_hip: DXAImage, _geom: Any, load: "LoadCase", **kw: Any) -> "FEResult":
-            return self.fe(case, load, mesh=kw.get("mesh"))
+            return self.fe(case, load, mesh=kw.get("mesh"), workspace=kw.get("workspace"))
 
         kw = {} if tick is None else {"tick": tick}
         return femur_stage(hip, body, corrections={}, side=o.side, fe=o.fe, nonsubject_specific=o.nonsubject_specific,

@@ -8,9 +8,10 @@ from __future__ import annotations
 
 import numbers
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping
 
 import numpy as np
 
@@ -20,7 +21,7 @@ from hipfrac_core.femur.geometry import ROI_NAMES, FemurGeometry
 from hipfrac_core.femur.mesh import FemurMesh, check_fe_size, mesh_femur
 from hipfrac_core.imaging.image import DXAImage
 
-__all__ = ["FEResult", "run_femur_fe", "PROGRESS_MIN_ELEMENTS", "THICKNESS_RANGE_M"]
+__all__ = ["FEResult", "FEWorkspace", "run_femur_fe", "PROGRESS_MIN_ELEMENTS", "THICKNESS_RANGE_M"]
 
 #: Meshes with at least this many elements show a progress bar (stderr).
 PROGRESS_MIN_ELEMENTS = 20000
@@ -125,16 +126,17 @@ class FEResult:
 
 
 class _Stages:
-    """Stage timer with an optional tqdm bar on stderr."""
+    """Stage timer with an optional tqdm bar on stderr (opened by :meth:`show` once the mesh size is known)."""
 
-    def __init__(self, show: bool):
+    def __init__(self) -> None:
         self.t: dict[str, float] = {}
         self._last = time.perf_counter()
         self.bar = None
-        if show:
-            from tqdm import tqdm
 
-            self.bar = tqdm(total=6, desc="FE", unit="stage", file=sys.stderr, leave=False)
+    def show(self) -> None:
+        from tqdm import tqdm
+
+        self.bar = tqdm(total=6, desc="FE", unit="stage", file=sys.stderr, leave=False)
 
     def done(self, name: str) -> None:
         now = time.perf_counter()
@@ -151,13 +153,79 @@ class _Stages:
         return self.t
 
 
+def _key_part(v: Any) -> Any:
+    """A workspace key part: plain values by value, objects (frozen inputs, earlier parts) by identity."""
+    if v is None or isinstance(v, (bool, int, float, str)):
+        return (type(v).__name__, v)
+    return ("id", id(v))
+
+
+class FEWorkspace:
+    """What the FE load cases of one femur share: calibrated aBMD map, mesh, material, stiffness, factorisations.
+
+    The load cases of an assessment (Section 5.4) differ only in their loads
+    and constraints; passed to each :func:`run_femur_fe` call of a
+    segmentation, one workspace builds the aBMD map, the mesh, the element
+    material (Eq. 5.8) and the stiffness matrix (Eqs. 5.4-5.7) once, and
+    factorises the stiffness once per constraint set
+    (:class:`~hipfrac_core.femur.fem.ConstrainedSolver`).  The results are
+    bitwise those of separate calls (tests/femur/test_fe_shared.py).  Each
+    part is keyed by the values of the options that shape it and by the
+    identity of the (frozen) objects it is built from, which the workspace
+    keeps alive, so a call with other inputs builds parts of its own.
+    Thread-safe.
+    """
+
+    def __init__(self) -> None:
+        self._parts: dict[tuple, tuple[tuple, Any]] = {}
+        self._lock = threading.RLock()
+
+    def part(self, name: str, inputs: tuple, build: Callable[[], Any]) -> Any:
+        """The kept part ``name`` built from ``inputs``, or ``build()`` (kept unless it raises)."""
+        key = (name, *(_key_part(v) for v in inputs))
+        with self._lock:
+            if key not in self._parts:
+                self._parts[key] = (inputs, build())  # the inputs are kept: their ids stay theirs
+            return self._parts[key][1]
+
+
+def _material(amap, mesh: FemurMesh, geometry: FemurGeometry, law, *, thickness_rule: str,
+              thickness_m: float | None, abmd_floor_g_cm2: float) -> tuple:
+    """(thickness m, its rule, element aBMD g/cm^2, clipped count, E Pa, sigma_y Pa) of Section 5.3 / Eq. 5.8."""
+    if thickness_m is None:
+        if geometry.neck_width_mm is None:
+            raise InputError("the geometry has no neck width; give thickness_m")
+        thickness_m = material.femur_thickness_m(geometry.neck_width_mm * 1e-3, thickness_rule)
+    else:
+        # a given thickness in mm (25 instead of 0.025) would give a 1000x lower vBMD and a
+        # meaningless FRI; a proximal femur is some 10-60 mm thick
+        t_given = float(thickness_m)
+        if not (np.isfinite(t_given) and THICKNESS_RANGE_M[0] <= t_given <= THICKNESS_RANGE_M[1]):
+            raise InputError(f"thickness_m must be a femur thickness in m between {THICKNESS_RANGE_M[0]:g} and "
+                             f"{THICKNESS_RANGE_M[1]:g}, got {thickness_m!r}")
+        thickness_rule = "given"
+    abmd, n_clipped = material.element_abmd(amap.values_g_cm2, mesh.nodes_m, mesh.triangles,
+                                            spacing_mm=mesh.spacing_mm, floor_g_cm2=abmd_floor_g_cm2)
+    rho = abmd / (thickness_m * 100.0)  # vBMD = aBMD / thickness, g/cm^3 (thickness in cm)
+    E = material.youngs_modulus_pa(rho)
+    sigma_y = np.asarray(law.sigma_y_pa(rho), float)
+    return thickness_m, thickness_rule, abmd, n_clipped, E, sigma_y
+
+
+def _assembly(mesh: FemurMesh, element: str, E, thickness_m: float) -> tuple:
+    """(model, its stiffness solver) of the mesh with per-element E (Pa) and thickness (m)."""
+    model = fem.build_model(mesh.nodes_m, mesh.triangles, element=element)
+    K = fem.stiffness_matrix(model, E, nu=material.POISSON_RATIO, thickness_m=thickness_m)
+    return model, fem.ConstrainedSolver(K)
+
+
 def run_femur_fe(image: DXAImage, geometry: FemurGeometry, *, impact_force_n: float,
                  joint_force_n: float | None = None, case: str = "subject-specific", element: str = "p1",
                  max_area_mm2: float | None = None, neck_abmd_g_cm2: float | None = None, calibration=None,
                  yield_law=None, thickness_rule: str = "equivalent-circle", thickness_m: float | None = None,
                  abmd_floor_g_cm2: float = material.ABMD_FLOOR_G_CM2, mesh: FemurMesh | None = None,
                  progress: bool | None = None, load_model: str = "uniform",
-                 direction_angle_deg: float = 0.0) -> FEResult:
+                 direction_angle_deg: float = 0.0, workspace: FEWorkspace | None = None) -> FEResult:
     """Run the 2-D DXA finite-element model of a sideways fall (Sections 5.2-5.5).
 
     Parameters
@@ -199,6 +267,10 @@ def run_femur_fe(image: DXAImage, geometry: FemurGeometry, *, impact_force_n: fl
         Angle (deg) of the ground force from the model's horizontal, positive
         towards the distal shaft (:func:`~hipfrac_core.femur.loads.fall_directions`);
         0, the thesis's medial force, by default.
+    workspace : FEWorkspace, optional
+        Share the aBMD map, mesh, material, stiffness and its factorisations
+        with the other load cases of this image and geometry (the results
+        are the same as without it); default: a fresh one.
     """
     if case not in loads.CASES:
         raise InputError(f"case must be one of {loads.CASES}, got {case!r}")
@@ -227,48 +299,39 @@ def run_femur_fe(image: DXAImage, geometry: FemurGeometry, *, impact_force_n: fl
         # a calibrated image keeps the scanner's aBMD: a reported neck aBMD gives the T-score only
         # (hipfrac_core.pipeline.neck_abmd), never a rescaling of the map (issue 13)
         neck_abmd_g_cm2 = None
-    amap = material.abmd_map(image, geometry, neck_abmd_g_cm2=neck_abmd_g_cm2, calibration=calibration)
+    ws = workspace if workspace is not None else FEWorkspace()
+    amap = ws.part("abmd_map", (image, geometry, neck_abmd_g_cm2, calibration), lambda: material.abmd_map(
+        image, geometry, neck_abmd_g_cm2=neck_abmd_g_cm2, calibration=calibration))
     law = material.get_yield_law(yield_law)
-    t0 = time.perf_counter()
+    st = _Stages()
     if mesh is None:
-        check_fe_size(geometry, max_area_mm2, element)  # before meshing: no memory blow-up
-        mesh = mesh_femur(geometry, max_area_mm2=max_area_mm2)
+        def build_mesh() -> FemurMesh:
+            check_fe_size(geometry, max_area_mm2, element)  # before meshing: no memory blow-up
+            return mesh_femur(geometry, max_area_mm2=max_area_mm2)
+
+        mesh = ws.part("mesh", (geometry, max_area_mm2, element), build_mesh)
     warnings.extend(f"mesh: {w}" for w in getattr(mesh, "warnings", ()))
-    show = progress if progress is not None else mesh.n_elements >= PROGRESS_MIN_ELEMENTS
-    st = _Stages(show)
-    st._last = t0
+    if progress if progress is not None else mesh.n_elements >= PROGRESS_MIN_ELEMENTS:
+        st.show()
     st.done("mesh")
     # -- material (Section 5.3)
-    if thickness_m is None:
-        if geometry.neck_width_mm is None:
-            raise InputError("the geometry has no neck width; give thickness_m")
-        thickness_m = material.femur_thickness_m(geometry.neck_width_mm * 1e-3, thickness_rule)
-    else:
-        # a given thickness in mm (25 instead of 0.025) would give a 1000x lower vBMD and a
-        # meaningless FRI; a proximal femur is some 10-60 mm thick
-        t_given = float(thickness_m)
-        if not (np.isfinite(t_given) and THICKNESS_RANGE_M[0] <= t_given <= THICKNESS_RANGE_M[1]):
-            raise InputError(f"thickness_m must be a femur thickness in m between {THICKNESS_RANGE_M[0]:g} and "
-                             f"{THICKNESS_RANGE_M[1]:g}, got {thickness_m!r}")
-        thickness_rule = "given"
-    abmd, n_clipped = material.element_abmd(amap.values_g_cm2, mesh.nodes_m, mesh.triangles,
-                                            spacing_mm=mesh.spacing_mm, floor_g_cm2=abmd_floor_g_cm2)
-    rho = abmd / (thickness_m * 100.0)  # vBMD = aBMD / thickness, g/cm^3 (thickness in cm)
-    E = material.youngs_modulus_pa(rho)
-    sigma_y = np.asarray(law.sigma_y_pa(rho), float)
+    thickness_m, thickness_rule, abmd, n_clipped, E, sigma_y = ws.part(
+        "material", (amap, mesh, geometry, law, thickness_rule, thickness_m, abmd_floor_g_cm2),
+        lambda: _material(amap, mesh, geometry, law, thickness_rule=thickness_rule, thickness_m=thickness_m,
+                          abmd_floor_g_cm2=abmd_floor_g_cm2))
     if n_clipped:
         warnings.append(f"{n_clipped} elements had aBMD below {abmd_floor_g_cm2} g/cm^2 (or NaN) and were raised to it")
     st.done("material")
     # -- assembly and loads (Sections 5.2, 5.4)
-    model = fem.build_model(mesh.nodes_m, mesh.triangles, element=element)
-    K = fem.stiffness_matrix(model, E, nu=material.POISSON_RATIO, thickness_m=thickness_m)
+    model, solver = ws.part("assembly", (mesh, element, E, thickness_m),
+                            lambda: _assembly(mesh, element, E, thickness_m))
     st.done("assembly")
     setup = loads.sideways_fall_loads(model, mesh, case=case, impact_force_n=impact_force_n,
                                       joint_force_n=joint_force_n, lateral_direction=geometry.lateral_direction,
                                       thickness_m=thickness_m, direction_angle_deg=float(direction_angle_deg),
                                       load_model=load_model)
     st.done("loads")
-    sol = fem.solve_linear(K, setup.f, setup.fixed_dofs)
+    sol = solver.solve(setup.f, setup.fixed_dofs)
     st.done("solve")
     # -- stresses, von Mises (Eq. 5.9), FRI (Eq. 5.10)
     S = fem.stress_field(model, sol.u, E, nu=material.POISSON_RATIO)

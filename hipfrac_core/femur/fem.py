@@ -21,11 +21,12 @@ right edge moves sigma / E * L = 1e-6 m.
 """
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.sparse.linalg import spsolve
+from scipy.sparse.linalg import splu, spsolve
 from skfem import Basis, BilinearForm, ElementTriP1, ElementTriP2, ElementVector, FacetBasis, LinearForm, MeshTri, asm
 from skfem.helpers import ddot, eye, sym_grad, trace
 
@@ -43,6 +44,7 @@ __all__ = [
     "stiffness_matrix",
     "p1_stiffness",
     "traction_load",
+    "ConstrainedSolver",
     "solve_linear",
     "stress_field",
 ]
@@ -252,25 +254,68 @@ class Solution:
     strain_energy_j: float
 
 
+class ConstrainedSolver:
+    """K u = f with u prescribed on a set of dofs, for any number of load vectors (sparse direct, SuperLU).
+
+    The reduced stiffness K_II of a constraint set (I the free dofs) is
+    factorised once, on the first load vector with that set, and kept: the
+    load cases of one femur (Section 5.4) share a stiffness matrix, and the
+    three fixed-head ones also their constraints, so their solves cost a
+    forward and back substitution each.  ``splu(K_II).solve(b)`` runs the
+    same SuperLU factorisation and triangular solves as
+    ``spsolve(K_II, b)`` (default column ordering, COLAMD), so the
+    displacements are bitwise those of a fresh :func:`spsolve`
+    (tests/femur/test_fe_shared.py).  Thread-safe: concurrent solves of one
+    constraint set factorise it once.
+    """
+
+    def __init__(self, K) -> None:
+        self.K = sp.csr_matrix(K)
+        self._parts: dict[bytes, tuple] = {}
+        self._lock = threading.Lock()
+
+    def _factor(self, D: np.ndarray) -> tuple:
+        """(I, K_ID, LU of K_II or None) of the constrained dofs ``D`` (sorted, unique); None: singular."""
+        key = D.tobytes()
+        with self._lock:
+            parts = self._parts.get(key)
+            if parts is None:
+                free = np.ones(self.K.shape[0], dtype=bool)
+                free[D] = False
+                I = np.flatnonzero(free)
+                KI = self.K[I]
+                A = KI[:, I].tocsc()
+                try:
+                    lu = splu(A)
+                except RuntimeError:  # exactly singular: spsolve's answer (a warning and NaN) is kept
+                    lu = None
+                parts = (I, KI[:, D], A if lu is None else lu)
+                self._parts[key] = parts
+        return parts
+
+    def solve(self, f, fixed_dofs, fixed_values=None) -> Solution:
+        """Displacements (m) and reactions (N) of the load ``f`` (N) with u[fixed_dofs] = fixed_values (m, default 0)."""
+        K = self.K
+        N = K.shape[0]
+        D = np.unique(np.asarray(fixed_dofs, dtype=np.int64))
+        if len(D) == 0:
+            raise ValueError("no constrained dofs: the model is a free body (rigid motions are not fixed)")
+        x = np.zeros(N)
+        if fixed_values is not None:
+            vals = np.zeros(N)
+            vals[np.asarray(fixed_dofs, dtype=np.int64)] = fixed_values
+            x[D] = vals[D]
+        f = np.asarray(f, float)
+        I, KID, lu = self._factor(D)
+        rhs = f[I] - KID @ x[D]
+        x[I] = lu.solve(rhs) if not sp.issparse(lu) else spsolve(lu, rhs)
+        r = K @ x - f
+        return Solution(u=x, reactions=r, f=f, fixed=D, strain_energy_j=0.5 * float(x @ (K @ x)))
+
+
 def solve_linear(K, f, fixed_dofs, fixed_values=None) -> Solution:
-    """Solve K u = f with u[fixed] = fixed_values (sparse direct, SuperLU)."""
-    N = K.shape[0]
-    D = np.unique(np.asarray(fixed_dofs, dtype=np.int64))
-    x = np.zeros(N)
-    if fixed_values is not None:
-        vals = np.zeros(N)
-        vals[np.asarray(fixed_dofs, dtype=np.int64)] = fixed_values
-        x[D] = vals[D]
-    free = np.ones(N, dtype=bool)
-    free[D] = False
-    I = np.flatnonzero(free)
-    if len(D) == 0:
-        raise ValueError("no constrained dofs: the model is a free body (rigid motions are not fixed)")
-    Kc = sp.csr_matrix(K)
-    rhs = f[I] - Kc[I][:, D] @ x[D]
-    x[I] = spsolve(Kc[I][:, I].tocsc(), rhs)
-    r = Kc @ x - f
-    return Solution(u=x, reactions=r, f=np.asarray(f, float), fixed=D, strain_energy_j=0.5 * float(x @ (Kc @ x)))
+    """Solve K u = f with u[fixed] = fixed_values (sparse direct, SuperLU); see :class:`ConstrainedSolver`."""
+    return ConstrainedSolver(K).solve(f, fixed_dofs, fixed_values)
 
 
 @dataclass(frozen=True)
