@@ -77,6 +77,8 @@ from hipfrac_core.assessment import AssessOptions, FEOptions, assess
 from hipfrac_core.demo import demo_patient
 from hipfrac_core.report import write_report
 
+#: The label of the interpreter's own start in the CLI table.
+PASS = "python -c pass"
 #: Targets of issue 25 (s).
 TARGETS = {"write_report (3 files)": 0.4, "GUI PDF download (run_case)": 1.0, "hipfrac assess (CLI, 3 files)": 1.5}
 
@@ -113,19 +115,36 @@ def _children_cpu() -> float:
     return r.ru_utime + r.ru_stime
 
 
-def _cli_env(tree: str | None) -> dict:
-    """The environment of a CLI run: this process's, with ``tree`` first on PYTHONPATH when given."""
+def _cli_env(tree: str | None, pycache: str | None) -> dict:
+    """The environment of a CLI run: this process's, with ``tree`` first on PYTHONPATH when given.
+
+    ``pycache``: a folder for the byte code of the runs (``PYTHONPYCACHEPREFIX``, and
+    ``PYTHONDONTWRITEBYTECODE`` unset), as an installed package has its ``.pyc`` files; None keeps the
+    environment's setting (with ``PYTHONDONTWRITEBYTECODE=1`` every run compiles hipfrac_core anew).
+    """
     env = dict(os.environ)
     if tree:
         env["PYTHONPATH"] = os.pathsep.join([tree, *filter(None, [env.get("PYTHONPATH")])])
+    if pycache is not None:
+        env.pop("PYTHONDONTWRITEBYTECODE", None)
+        env["PYTHONPYCACHEPREFIX"] = pycache
     return env
 
 
-def _time_cli(patient, element: str, repeat: int, trees: dict[str, str | None]) -> dict[str, list[tuple[float, float]]]:
+def _time_process(argv: list[str], env: dict, cwd: str | None) -> tuple[float, float, subprocess.CompletedProcess]:
+    """(wall s, CPU s of the child, the finished process) of one fresh process."""
+    t, c = time.perf_counter(), _children_cpu()
+    p = subprocess.run(argv, capture_output=True, text=True, timeout=300, env=env, cwd=cwd)
+    return time.perf_counter() - t, _children_cpu() - c, p
+
+
+def _time_cli(patient, element: str, repeat: int, trees: dict[str, str | None], pycache: str | None
+              ) -> dict[str, list[tuple[float, float]]]:
     """``python -m hipfrac_core.cli assess ... --out DIR`` in fresh processes, wall clock and the child's CPU.
 
-    ``trees``: label -> source tree put first on PYTHONPATH (None: this process's); the trees run
-    round-robin, so that a busy machine slows them alike.
+    ``trees``: label -> source tree put first on PYTHONPATH (None: this process's); the trees and
+    ``python -c pass`` (label "python -c pass": the interpreter's own start, the floor of any command)
+    run round-robin, so that a busy machine slows them alike.
     """
     argv = [sys.executable, "-m", "hipfrac_core.cli", "assess", "--hip", str(patient.hip), "--sex", patient.sex,
             "--height", str(patient.height_m), "--weight", str(patient.mass_kg), "--element", element]
@@ -135,15 +154,15 @@ def _time_cli(patient, element: str, repeat: int, trees: dict[str, str | None]) 
         argv += ["--age", str(patient.age_years)]
     if patient.neck_abmd_g_cm2 is not None:
         argv += ["--neck-abmd", str(patient.neck_abmd_g_cm2)]
-    out: dict[str, list[tuple[float, float]]] = {label: [] for label in trees}
-    for i in range(repeat + 1):  # the first round warms the file cache and is not counted
+    out: dict[str, list[tuple[float, float]]] = {PASS: [], **{label: [] for label in trees}}
+    for i in range(repeat + 1):  # the first round warms the file cache (and the byte code) and is not counted
+        wall, cpu, _ = _time_process([sys.executable, "-c", "pass"], _cli_env(None, pycache), None)
+        if i:
+            out[PASS].append((wall, cpu))
         for label, tree in trees.items():
             with tempfile.TemporaryDirectory() as d:
-                t, c = time.perf_counter(), _children_cpu()
                 # cwd: ``python -m`` puts the working directory first on sys.path, before PYTHONPATH
-                p = subprocess.run([*argv, "--out", str(Path(d) / "r")], capture_output=True, text=True, timeout=300,
-                                   env=_cli_env(tree), cwd=tree)
-                wall, cpu = time.perf_counter() - t, _children_cpu() - c
+                wall, cpu, p = _time_process([*argv, "--out", str(Path(d) / "r")], _cli_env(tree, pycache), tree)
                 if p.returncode != 0:
                     raise SystemExit(f"hipfrac assess ({label}) failed ({p.returncode}): {p.stderr.strip()[-400:]}")
                 if not all((Path(d) / "r" / f).is_file() for f in ("report.json", "report.pdf", "report.html")):
@@ -151,6 +170,30 @@ def _time_cli(patient, element: str, repeat: int, trees: dict[str, str | None]) 
             if i:
                 out[label].append((wall, cpu))
     return out
+
+
+def _spread(v: list[float]) -> str:
+    """Median [min-max] of ``v``."""
+    return f"{statistics.median(v):6.2f} [{min(v):.2f}-{max(v):.2f}]"
+
+
+def _print_cli(cli: dict[str, list[tuple[float, float]]], target: float, repeat: int, bytecode: str) -> None:
+    """The table of fresh processes: wall and CPU (median [range]) beside the target and ``python -c pass``."""
+    print(f"\nhipfrac assess as a fresh process (demo patient, three report files; {repeat} runs each, round-robin "
+          f"with `python -c pass`; byte code: {bytecode})")
+    print(f"{'process':26s} {'wall s median [range]':>22s} {'CPU s median [range]':>22s} {'target':>7s} "
+          f"{'wall/target':>11s} {'met':>4s} {'wall/pass':>9s} {'CPU/pass':>9s}")
+    base_w = statistics.median(x[0] for x in cli[PASS])
+    base_c = statistics.median(x[1] for x in cli[PASS])
+    for label, v in cli.items():
+        w, c = [x[0] for x in v], [x[1] for x in v]
+        name = label if label == PASS else f"hipfrac assess ({label})"
+        if label == PASS:
+            print(f"{name:26s} {_spread(w):>22s} {_spread(c):>22s}")
+            continue
+        med = statistics.median(w)
+        print(f"{name:26s} {_spread(w):>22s} {_spread(c):>22s} {target:7.2f} {med / target:11.2f} "
+              f"{'yes' if med <= target else 'NO':>4s} {med / base_w:9.1f} {statistics.median(c) / max(base_c, 1e-9):9.1f}")
 
 
 def main() -> None:
@@ -161,7 +204,12 @@ def main() -> None:
     ap.add_argument("--baseline", metavar="TREE", default=None,
                     help="also time `hipfrac assess` from this source tree (e.g. a checkout of main), round-robin "
                          "with this one, and print before/after")
+    ap.add_argument("--bytecode", choices=("cache", "env"), default="cache",
+                    help="cache: the CLI runs keep their byte code in a temporary folder, as an installed package "
+                         "has its .pyc files (default); env: as this environment says (PYTHONDONTWRITEBYTECODE=1 "
+                         "compiles every module in every run)")
     args = ap.parse_args()
+    load0 = os.getloadavg()
     patient = demo_patient()
     opts = AssessOptions(fe=FEOptions(element=args.element))
     t = time.perf_counter()
@@ -184,7 +232,8 @@ def main() -> None:
     cli = {}
     if args.cli_repeat > 0:
         trees = {"after": str(Path(__file__).resolve().parents[1]), **({"before": args.baseline} if args.baseline else {})}
-        cli = _time_cli(patient, args.element, args.cli_repeat, trees)
+        with tempfile.TemporaryDirectory(prefix="bench-assess-pyc-") as pyc:
+            cli = _time_cli(patient, args.element, args.cli_repeat, trees, pyc if args.bytecode == "cache" else None)
         waits["hipfrac assess (CLI, 3 files)"] = cli["after"]
     print("\nwhat a person waits for (s; median and range of the runs; CPU = the process's own CPU time, which a")
     print("busy machine inflates less than the wall clock; issue 25)")
@@ -198,6 +247,10 @@ def main() -> None:
         med = statistics.median(w)
         print(f"{name:30s} {med:7.3f} {min(w):7.3f} {max(w):7.3f} {cpu:7.3f} {target:7.2f}  {med / target:11.2f}  "
               f"{'yes' if med <= target else 'NO'}")
+    if cli:
+        bytecode = ("cached in a temporary folder" if args.bytecode == "cache"
+                    else f"PYTHONDONTWRITEBYTECODE={os.environ.get('PYTHONDONTWRITEBYTECODE', '')!r}")
+        _print_cli(cli, TARGETS["hipfrac assess (CLI, 3 files)"], args.cli_repeat, bytecode)
     if "before" in cli:
         print(f"\nhipfrac assess as a process, before ({args.baseline}) and after (this tree), round-robin, "
               f"median of {args.cli_repeat} (s)")
@@ -207,8 +260,9 @@ def main() -> None:
             print(f"{k:8s} {med[k][0]:7.3f} {med[k][1]:7.3f}")
         print(f"{'after/before':8s} {med['after'][0] / med['before'][0]:7.2f} {med['after'][1] / med['before'][1]:7.2f}")
     load = os.getloadavg()
-    print(f"\nload average {load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f} (1/5/15 min) on {os.cpu_count()} CPUs "
-          f"(other jobs inflate the times); {sys.executable}")
+    print(f"\nload average {load0[0]:.1f} / {load0[1]:.1f} / {load0[2]:.1f} at the start, {load[0]:.1f} / {load[1]:.1f} / "
+          f"{load[2]:.1f} at the end (1/5/15 min) on {os.cpu_count()} CPUs (other jobs inflate the times; on an idle "
+          f"machine the CPU times are the floor of the wall times); {sys.executable}")
 
 
 if __name__ == "__main__":

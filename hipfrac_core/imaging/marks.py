@@ -294,14 +294,24 @@ def find_marks(pixels: np.ndarray, spacing_mm: float, *, overlay: np.ndarray | N
         # black marks are darker than the soft-tissue background (the 10th percentile) by 4 % of the range;
         # on a black background they cannot be told from it (and do not matter off the bone)
         dark_bg = float(np.percentile(a, 10.0))
+        morph: dict[str, np.ndarray] = {}
+
+        def grey(name: str) -> np.ndarray:
+            """The grey opening ("open") or closing ("close") of ``a`` by the stroke disc, computed once:
+            the top-hats of each colour and ``th_any`` below use the same two (about a third of the time here)."""
+            if name not in morph:
+                op = ndimage.grey_opening if name == "open" else ndimage.grey_closing
+                morph[name] = op(a, footprint=fp)
+            return morph[name]
+
         for colour, level, sign in (("white", vmax, 1.0), ("black", vmin, -1.0)):
             extreme = sign * (a - level) >= -tol
             if not extreme.any():
                 continue
             if sign > 0:
-                th = a - ndimage.grey_opening(a, footprint=fp)
+                th = a - grey("open")
             else:
-                th = ndimage.grey_closing(a, footprint=fp) - a
+                th = grey("close") - a
             lab, n = ndimage.label(extreme, structure=np.ones((3, 3)))
             if n == 0:
                 continue
@@ -369,7 +379,7 @@ def find_marks(pixels: np.ndarray, spacing_mm: float, *, overlay: np.ndarray | N
                 sel = np.zeros(a.shape, bool)
                 sel[ys, xs] = True
                 add(sel, "legend", "grey", border=True)
-        th_any = np.maximum(a - ndimage.grey_opening(a, footprint=fp), ndimage.grey_closing(a, footprint=fp) - a)
+        th_any = np.maximum(a - grey("open"), grey("close") - a)
         _chain_text(labels, items, th_any >= TEXT_CONTRAST * R, h)
         # anti-aliased or JPEG-rung edges of the strokes: one pixel more, and one more where still bright/dark
         if items:
