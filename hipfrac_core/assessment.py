@@ -44,6 +44,7 @@ from hipfrac_core.options import AssessOptions, FEOptions
 from hipfrac_core.patient import ImageLike, Patient
 from hipfrac_core.pipeline import BodyStage, FemurStage
 from hipfrac_core.stages import StageGraph
+from hipfrac_core.two_levels import can_fork
 
 __all__ = ["Patient", "AssessOptions", "FEOptions", "Assessment", "assess", "CORRECTION_KINDS", "FE_CASES"]
 
@@ -167,7 +168,7 @@ class Assessment:
 
 
 def assess(patient: Patient | CaseInputs, *, options: AssessOptions | None = None, corrections=(),
-           graph: StageGraph | None = None) -> Assessment:
+           graph: StageGraph | None = None, fork_body: bool = False) -> Assessment:
     """Assess one patient with the two-level model (Figure 3.1).
 
     Parameters
@@ -182,6 +183,11 @@ def assess(patient: Patient | CaseInputs, *, options: AssessOptions | None = Non
     graph : StageGraph, optional
         The stage memo to compute through (the GUI keeps one per session, so a
         head-circle drag re-runs only the femur level); default: a fresh one.
+    fork_body : bool
+        Compute the body level in a forked child process while this one
+        segments the hip and prepares the FE (:mod:`hipfrac_core.two_levels`;
+        Linux; the same results).  For a command that assesses one case per
+        process; off by default (a server or a worker does not fork).
 
     Returns
     -------
@@ -221,11 +227,14 @@ def assess(patient: Patient | CaseInputs, *, options: AssessOptions | None = Non
     tick("load_images")
     # after loading, so that an unreadable file is refused by the loader's message
     chash, inputs = case.hash, case.inputs
+    workspace = None
+    if fork_body and can_fork():
+        workspace = _femur_while_body_forks(graph, case, tick)
     body = graph.body(case)
     tick("body_level")
     warnings = list(body.warnings)
     # without loads there is no femur level to run (the failure is the body level's)
-    femur = graph.femur(case, body, tick=tick) if body.ok else FemurStage(ok=False)
+    femur = graph.femur(case, body, tick=tick, workspace=workspace) if body.ok else FemurStage(ok=False)
     warnings.extend(femur.warnings)
     if not body.setup.route.subject_specific and wb is None:
         warnings.append("no whole-body image: the fall dynamics use de Leva (1996) segment proportions; "
@@ -239,3 +248,34 @@ def assess(patient: Patient | CaseInputs, *, options: AssessOptions | None = Non
                       corrections=corrections, record=record, warnings=tuple(dict.fromkeys(warnings)),
                       timing_s=timing, hip_image=hip, whole_body_image=wb, body_estimate=body.setup.estimate,
                       body=body, geometry=femur.geometry, fe=dict(femur.fe), tscore=femur.tscore)
+
+
+def _femur_while_body_forks(graph: StageGraph, case: CaseInputs, tick) -> Any:
+    """Fork the body level (:class:`~hipfrac_core.two_levels.ForkedBody`), segment and prepare the FE meanwhile, join.
+
+    Returns the prepared :class:`~hipfrac_core.femur.analysis.FEWorkspace`
+    (None when the segmentation failed: the femur level then reports it).
+    A refusal of the preparation (calibration, model size) is left to the
+    femur level, which raises or records it as it does without the fork.
+    """
+    from hipfrac_core.errors import HipfracError
+    from hipfrac_core.femur.analysis import FEWorkspace, prepare_femur_fe
+    from hipfrac_core.two_levels import ForkedBody
+
+    child = ForkedBody(graph, case)
+    try:
+        geom = graph.segmentation(case)
+        tick("segmentation")
+        workspace = None
+        if geom:
+            workspace = FEWorkspace()
+            fe, hip = case.options.fe, graph.image(case, "hip")
+            try:
+                prepare_femur_fe(workspace, hip, geom, element=fe.element, max_area_mm2=fe.max_area_mm2,
+                                 neck_abmd_g_cm2=case.patient.neck_abmd_g_cm2, yield_law=fe.yield_law)
+            except HipfracError:
+                pass  # raised again, with the loads, by the femur level
+            tick("fe_prepare")
+    finally:
+        child.join()
+    return workspace

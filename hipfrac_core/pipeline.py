@@ -232,11 +232,12 @@ class FemurStage:
 def femur_stage(hip: DXAImage, body: BodyStage, *, corrections: Mapping[str, Any], side: str | None,
                 fe: FEOptions, nonsubject_specific: bool, neck_abmd_g_cm2: float | None, tscore_reference: str,
                 tick: Tick = _no_tick, segment: Callable[..., FemurGeometry] = segment_stage,
-                solve: Callable[..., FEResult] = fe_stage) -> FemurStage:
+                solve: Callable[..., FEResult] = fe_stage, workspace: FEWorkspace | None = None) -> FemurStage:
     """Segmentation, then FE for every load case of ``body``, then neck aBMD and T-score.
 
     ``segment`` and ``solve`` have the signatures of :func:`segment_stage` and
-    :func:`fe_stage` (``solve`` is handed the cases' one ``workspace``); the stage graph (:class:`hipfrac_core.stages.StageGraph`)
+    :func:`fe_stage` (``solve`` is handed the cases' one ``workspace``, a fresh
+    :class:`~hipfrac_core.femur.analysis.FEWorkspace` unless given); the stage graph (:class:`hipfrac_core.stages.StageGraph`)
     hands in its memoised ones.
     """
     warnings: list[str] = []
@@ -249,7 +250,8 @@ def femur_stage(hip: DXAImage, body: BodyStage, *, corrections: Mapping[str, Any
     cases = load_cases(body, nonsubject_specific=nonsubject_specific)
     results: dict[str, FEResult] = {}
     mesh = None
-    workspace = FEWorkspace()  # the cases share mesh, material, stiffness and factorisations (bitwise the same)
+    # the cases share mesh, material, stiffness and factorisations (bitwise the same results)
+    workspace = workspace if workspace is not None else FEWorkspace()
     for name, load in cases.items():
         try:
             res = solve(hip, geom, load, fe=fe, neck_abmd_g_cm2=neck_abmd_g_cm2, mesh=mesh, workspace=workspace)

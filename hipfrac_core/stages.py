@@ -125,6 +125,24 @@ class StageGraph:
             out, self._computed = self._computed, []
         return out
 
+    def entries(self, stages: tuple[str, ...]) -> list[tuple[tuple[str, str], Any]]:
+        """The kept results of ``stages`` as (memo key, value), oldest first (a child process's, for :meth:`adopt`)."""
+        with self._lock:
+            return [(k, v) for k, v in self._memo.items() if k[0] in stages]
+
+    def adopt(self, entries: list[tuple[tuple[str, str], Any]]) -> None:
+        """Keep results computed by another process's graph of the same case (its :meth:`entries`), as computed here."""
+        with self._lock:
+            for k, v in entries:
+                if k not in self._memo:
+                    self._computed.append(k[0])
+                    self._misses += 1
+                if self.max_entries > 0:
+                    self._memo[k] = v
+                    self._memo.move_to_end(k)
+                    while len(self._memo) > self.max_entries:
+                        self._memo.popitem(last=False)
+
     def clear(self) -> None:
         with self._lock:
             self._memo.clear()
@@ -224,9 +242,13 @@ class StageGraph:
                                                     neck_abmd_g_cm2=case.patient.neck_abmd_g_cm2, mesh=mesh,
                                                     progress=False, workspace=workspace))
 
-    def femur(self, case: CaseInputs, body: "BodyStage", *, tick: Callable[[str], None] | None = None
-              ) -> "FemurStage":
-        """Segmentation, FE of every load case of ``body`` and the neck aBMD/T-score (:func:`~hipfrac_core.pipeline.femur_stage`)."""
+    def femur(self, case: CaseInputs, body: "BodyStage", *, tick: Callable[[str], None] | None = None,
+              workspace: Any = None) -> "FemurStage":
+        """Segmentation, FE of every load case of ``body`` and the neck aBMD/T-score (:func:`~hipfrac_core.pipeline.femur_stage`).
+
+        ``workspace``: the cases' :class:`~hipfrac_core.femur.analysis.FEWorkspace`
+        (one prepared beforehand; default a fresh one).
+        """
         from hipfrac_core.pipeline import femur_stage
 
         hip = self._hip_image(case)
@@ -238,7 +260,9 @@ class StageGraph:
         def solve(_hip: DXAImage, _geom: Any, load: "LoadCase", **kw: Any) -> "FEResult":
             return self.fe(case, load, mesh=kw.get("mesh"), workspace=kw.get("workspace"))
 
-        kw = {} if tick is None else {"tick": tick}
+        kw: dict[str, Any] = {} if tick is None else {"tick": tick}
+        if workspace is not None:
+            kw["workspace"] = workspace
         return femur_stage(hip, body, corrections={}, side=o.side, fe=o.fe, nonsubject_specific=o.nonsubject_specific,
                            neck_abmd_g_cm2=case.patient.neck_abmd_g_cm2, tscore_reference=o.tscore_reference,
                            segment=segment, solve=solve, **kw)

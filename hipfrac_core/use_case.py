@@ -169,7 +169,7 @@ def run_case(case: CaseInputs, *, out: str | os.PathLike | None = None, graph: "
              include_identifiers: bool = False, replace: bool = False, db: str | None = None,
              patient_key: str | None = None, patient_id: str | None = None,
              key_file: str | os.PathLike | None = None,
-             before_publish: Callable[["Assessment"], None] | None = None) -> CaseRun:
+             before_publish: Callable[["Assessment"], None] | None = None, fork_body: bool = False) -> CaseRun:
     """Assess a case, run its ensemble, file its visit and publish its report (module doc for the order).
 
     Parameters
@@ -199,6 +199,10 @@ def run_case(case: CaseInputs, *, out: str | os.PathLike | None = None, graph: "
     before_publish : callable, optional
         Called with the assessment after computing and before anything is
         filed or written (a test's fault injection, a GUI's progress line).
+    fork_body : bool
+        Compute the body level in a forked child while this process prepares
+        the femur level (:func:`hipfrac_core.assessment.assess`; the same
+        results): for a command that runs one case per process.
 
     Returns
     -------
@@ -228,7 +232,7 @@ def run_case(case: CaseInputs, *, out: str | os.PathLike | None = None, graph: "
                 store.require_key()
     graph = graph if graph is not None else StageGraph()
     refuse_swapped_images(case, graph)
-    a = assess(case, graph=graph)
+    a = assess(case, graph=graph, fork_body=fork_body)
     timing = dict(a.timing_s)
     warnings = list(a.warnings)
     ens = None

@@ -40,8 +40,6 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
-from scipy.integrate import solve_ivp
-from scipy.optimize import brentq
 
 from hipfrac_core.body import equations as eom
 from hipfrac_core.body import kinematics as kin
@@ -226,6 +224,8 @@ def drop_posture(body: BodySegments, drop_height_m: float, *, beta_rad: float,
         raise BodyParameterError(
             f"drop_height_m = {drop_height_m!r} is outside the valid range (0, {L:.3f}) for this body"
         )
+    from scipy.optimize import brentq  # here, not at import: the classes of this module load without scipy's solvers
+
     a = brentq(f, 0.0, math.pi / 2, xtol=1e-14)
     return np.array([a, beta_rad, a])
 
@@ -344,6 +344,8 @@ def simulate_fall(body: BodySegments, options: FallOptions = FallOptions()) -> F
         return 0.9999 - abs(ratio * math.sin(y[1]))
 
     _terminal_event(ev_knee, direction=-1)
+
+    from scipy.integrate import solve_ivp  # scipy.integrate and scipy.optimize (0.14 s of CPU): only when a fall is run
 
     t_start = time.perf_counter()
     sol = solve_ivp(rhs, (0.0, opts.t_max_s), np.concatenate([q0, qd0]), method=opts.method,

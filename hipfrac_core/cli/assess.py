@@ -176,8 +176,9 @@ def assess_and_report(patient, *, options, corrections, out, include_identifiers
     from hipfrac_core.use_case import run_case
 
     case = CaseInputs(patient, options, tuple(corrections))
+    # one case per process: the body level computes in a forked child meanwhile (hipfrac_core.two_levels)
     run = run_case(case, out=out, sensitivity=sensitivity, include_identifiers=include_identifiers,
-                   replace=replace, db=db, patient_key=patient_key, key_file=key_file)
+                   replace=replace, db=db, patient_key=patient_key, key_file=key_file, fork_body=True)
     a, summary = run.assessment, run.to_dict()
     if as_json:
         emit_json(summary)

@@ -21,7 +21,7 @@ from hipfrac_core.femur.geometry import ROI_NAMES, FemurGeometry
 from hipfrac_core.femur.mesh import FemurMesh, check_fe_size, mesh_femur
 from hipfrac_core.imaging.image import DXAImage
 
-__all__ = ["FEResult", "FEWorkspace", "run_femur_fe", "PROGRESS_MIN_ELEMENTS", "THICKNESS_RANGE_M"]
+__all__ = ["FEResult", "FEWorkspace", "run_femur_fe", "prepare_femur_fe", "PROGRESS_MIN_ELEMENTS", "THICKNESS_RANGE_M"]
 
 #: Meshes with at least this many elements show a progress bar (stderr).
 PROGRESS_MIN_ELEMENTS = 20000
@@ -219,6 +219,63 @@ def _assembly(mesh: FemurMesh, element: str, E, thickness_m: float) -> tuple:
     return model, fem.ConstrainedSolver(K)
 
 
+def _shared(ws: FEWorkspace, image: DXAImage, geometry: FemurGeometry, *, neck_abmd_g_cm2, calibration, yield_law,
+            mesh: FemurMesh | None, max_area_mm2, element: str, thickness_rule: str, thickness_m, abmd_floor_g_cm2: float,
+            progress: bool | None = None, stages: _Stages | None = None) -> tuple:
+    """(aBMD map, yield law, mesh, material, model, solver) of one femur, through ``ws`` (built once, then kept).
+
+    ``stages`` times "mesh", "material" and "assembly" (and opens the
+    progress bar for a large mesh).
+    """
+    st = stages if stages is not None else _Stages()
+    if image.intensity == "areal_bmd_g_cm2":
+        # a calibrated image keeps the scanner's aBMD: a reported neck aBMD gives the T-score only
+        # (hipfrac_core.pipeline.neck_abmd), never a rescaling of the map (issue 13)
+        neck_abmd_g_cm2 = None
+    amap = ws.part("abmd_map", (image, geometry, neck_abmd_g_cm2, calibration), lambda: material.abmd_map(
+        image, geometry, neck_abmd_g_cm2=neck_abmd_g_cm2, calibration=calibration))
+    law = material.get_yield_law(yield_law)
+    st._last = time.perf_counter()  # the stages' clock starts after the calibration, as it always did
+    if mesh is None:
+        def build_mesh() -> FemurMesh:
+            check_fe_size(geometry, max_area_mm2, element)  # before meshing: no memory blow-up
+            return mesh_femur(geometry, max_area_mm2=max_area_mm2)
+
+        mesh = ws.part("mesh", (geometry, max_area_mm2, element), build_mesh)
+    if progress if progress is not None else mesh.n_elements >= PROGRESS_MIN_ELEMENTS:
+        st.show()
+    st.done("mesh")
+    # -- material (Section 5.3)
+    mat = ws.part("material", (amap, mesh, geometry, law, thickness_rule, thickness_m, abmd_floor_g_cm2),
+                  lambda: _material(amap, mesh, geometry, law, thickness_rule=thickness_rule, thickness_m=thickness_m,
+                                    abmd_floor_g_cm2=abmd_floor_g_cm2))
+    st.done("material")
+    # -- assembly (Section 5.2)
+    model, solver = ws.part("assembly", (mesh, element, mat[4], mat[0]), lambda: _assembly(mesh, element, mat[4], mat[0]))
+    st.done("assembly")
+    return amap, law, mesh, mat, model, solver
+
+
+def prepare_femur_fe(workspace: FEWorkspace, image: DXAImage, geometry: FemurGeometry, *, element: str = "p1",
+                     max_area_mm2: float | None = None, neck_abmd_g_cm2: float | None = None, calibration=None,
+                     yield_law=None, thickness_rule: str = "equivalent-circle", thickness_m: float | None = None,
+                     abmd_floor_g_cm2: float = material.ABMD_FLOOR_G_CM2, cases=loads.CASES) -> None:
+    """Build in ``workspace`` what :func:`run_femur_fe` with these arguments will take from it, before the loads are known.
+
+    The mesh, material and stiffness of the femur and the factorisation of
+    each of ``cases``' constraint sets (which do not depend on the forces):
+    the assessment prepares them while the body level computes the forces
+    (:mod:`hipfrac_core.two_levels`).  Arguments as :func:`run_femur_fe`'s;
+    a refusal (calibration, size) is raised here as there.
+    """
+    _, _, mesh, _, model, solver = _shared(
+        workspace, image, geometry, neck_abmd_g_cm2=neck_abmd_g_cm2, calibration=calibration, yield_law=yield_law,
+        mesh=None, max_area_mm2=max_area_mm2, element=element, thickness_rule=thickness_rule, thickness_m=thickness_m,
+        abmd_floor_g_cm2=abmd_floor_g_cm2, progress=False)
+    for case in cases:
+        solver.factorise(loads.fixed_dofs(model, mesh, case))
+
+
 def run_femur_fe(image: DXAImage, geometry: FemurGeometry, *, impact_force_n: float,
                  joint_force_n: float | None = None, case: str = "subject-specific", element: str = "p1",
                  max_area_mm2: float | None = None, neck_abmd_g_cm2: float | None = None, calibration=None,
@@ -295,37 +352,16 @@ def run_femur_fe(image: DXAImage, geometry: FemurGeometry, *, impact_force_n: fl
         v = float(neck_abmd_g_cm2)
         if not (np.isfinite(v) and 0.05 <= v <= 3.0):  # refused whatever the image (a typo stays a typo)
             raise CalibrationError(f"neck aBMD must be between 0.05 and 3 g/cm^2, got {neck_abmd_g_cm2!r}")
-    if image.intensity == "areal_bmd_g_cm2":
-        # a calibrated image keeps the scanner's aBMD: a reported neck aBMD gives the T-score only
-        # (hipfrac_core.pipeline.neck_abmd), never a rescaling of the map (issue 13)
-        neck_abmd_g_cm2 = None
-    ws = workspace if workspace is not None else FEWorkspace()
-    amap = ws.part("abmd_map", (image, geometry, neck_abmd_g_cm2, calibration), lambda: material.abmd_map(
-        image, geometry, neck_abmd_g_cm2=neck_abmd_g_cm2, calibration=calibration))
-    law = material.get_yield_law(yield_law)
     st = _Stages()
-    if mesh is None:
-        def build_mesh() -> FemurMesh:
-            check_fe_size(geometry, max_area_mm2, element)  # before meshing: no memory blow-up
-            return mesh_femur(geometry, max_area_mm2=max_area_mm2)
-
-        mesh = ws.part("mesh", (geometry, max_area_mm2, element), build_mesh)
+    amap, law, mesh, mat, model, solver = _shared(
+        workspace if workspace is not None else FEWorkspace(), image, geometry, neck_abmd_g_cm2=neck_abmd_g_cm2,
+        calibration=calibration, yield_law=yield_law, mesh=mesh, max_area_mm2=max_area_mm2, element=element,
+        thickness_rule=thickness_rule, thickness_m=thickness_m, abmd_floor_g_cm2=abmd_floor_g_cm2,
+        progress=progress, stages=st)
+    thickness_m, thickness_rule, abmd, n_clipped, E, sigma_y = mat
     warnings.extend(f"mesh: {w}" for w in getattr(mesh, "warnings", ()))
-    if progress if progress is not None else mesh.n_elements >= PROGRESS_MIN_ELEMENTS:
-        st.show()
-    st.done("mesh")
-    # -- material (Section 5.3)
-    thickness_m, thickness_rule, abmd, n_clipped, E, sigma_y = ws.part(
-        "material", (amap, mesh, geometry, law, thickness_rule, thickness_m, abmd_floor_g_cm2),
-        lambda: _material(amap, mesh, geometry, law, thickness_rule=thickness_rule, thickness_m=thickness_m,
-                          abmd_floor_g_cm2=abmd_floor_g_cm2))
     if n_clipped:
         warnings.append(f"{n_clipped} elements had aBMD below {abmd_floor_g_cm2} g/cm^2 (or NaN) and were raised to it")
-    st.done("material")
-    # -- assembly and loads (Sections 5.2, 5.4)
-    model, solver = ws.part("assembly", (mesh, element, E, thickness_m),
-                            lambda: _assembly(mesh, element, E, thickness_m))
-    st.done("assembly")
     setup = loads.sideways_fall_loads(model, mesh, case=case, impact_force_n=impact_force_n,
                                       joint_force_n=joint_force_n, lateral_direction=geometry.lateral_direction,
                                       thickness_m=thickness_m, direction_angle_deg=float(direction_angle_deg),

@@ -274,8 +274,12 @@ class ConstrainedSolver:
         self._parts: dict[bytes, tuple] = {}
         self._lock = threading.Lock()
 
+    def factorise(self, fixed_dofs) -> None:
+        """Factorise the reduced stiffness of the constraint set ``fixed_dofs`` now (before a load is known)."""
+        self._factor(np.unique(np.asarray(fixed_dofs, dtype=np.int64)))
+
     def _factor(self, D: np.ndarray) -> tuple:
-        """(I, K_ID, LU of K_II or None) of the constrained dofs ``D`` (sorted, unique); None: singular."""
+        """(I, K_ID, LU of K_II, or K_II itself when singular) of the constrained dofs ``D`` (sorted, unique)."""
         key = D.tobytes()
         with self._lock:
             parts = self._parts.get(key)
