@@ -49,7 +49,7 @@ from typing import Any, Callable, Iterator, Sequence
 
 from hipfrac_core.errors import InputError
 
-__all__ = ["Engine", "Executor", "TaskResult", "connect_scheduler", "start_local_cluster"]
+__all__ = ["Engine", "Executor", "TaskResult", "cluster_settings", "connect_scheduler", "start_local_cluster"]
 
 #: A task: the caller's key and a picklable function of no arguments (bind arguments with functools.partial).
 Task = tuple[str, Callable[[], Any]]
@@ -73,6 +73,11 @@ class Engine:
     max_in_flight : int, optional
         Tasks submitted and not yet collected, at most; default one per
         worker thread (see the module doc).
+    profile : bool
+        Keep Dask's statistical profiler on in LocalCluster workers (for a
+        ``distributed.performance_report``); off by default: sampling the
+        running task's stack every 10 ms cost about 6 % of each
+        assessment's CPU time.
 
     Raises
     ------
@@ -85,6 +90,7 @@ class Engine:
     processes: bool = True
     timeout_s: float = 20.0
     max_in_flight: int | None = None
+    profile: bool = False
 
     def __post_init__(self) -> None:
         w = self.workers
@@ -179,24 +185,50 @@ def start_local_cluster(engine: Engine):
     """A ``LocalCluster`` of ``engine.workers`` single-threaded workers, with the settings every run uses.
 
     Public so that a benchmark can start the very cluster the executor would
-    (and wrap it in a Dask performance report); the caller closes it.
+    (and wrap it in a Dask performance report); the caller closes it.  The
+    settings (:func:`cluster_settings`) reach the worker processes: each
+    worker's nanny copies the configuration it was created under.
     """
     import dask
     from dask.distributed import LocalCluster
 
-    settings = {
+    with dask.config.set(cluster_settings(engine)):
+        return LocalCluster(n_workers=engine.workers, threads_per_worker=1, processes=engine.processes,
+                            dashboard_address=None, silence_logs=40)
+
+
+def cluster_settings(engine: Engine) -> dict[str, Any]:
+    """The Dask settings of a LocalCluster this module starts (see the comments for each one's reason).
+
+    Dask's periodic housekeeping of an idle 2-worker LocalCluster took 79 ms
+    of CPU per second with Dask's defaults (client process 33, each worker
+    23) and 12 ms with these (2 cores, 8 s, process CPU times, 2026-12-22).
+    A cohort's workers each run one CPU-bound task at a time, so that CPU
+    came out of the assessments.
+    """
+    return {
         # Dask's default MALLOC_TRIM_THRESHOLD_=65536 for worker processes made each assessment about
         # 1.7x slower here (the image and FE steps allocate and free many MB-sized arrays); unset it.
         "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
+        # One thread per worker for OpenCV too (Dask already sets OMP/MKL/OPENBLAS_NUM_THREADS=1): its
+        # pthreads pool otherwise starts one thread per CPU in every worker, N workers x N threads on N cores.
+        "distributed.nanny.pre-spawn-environ.OPENCV_FOR_THREADS_NUM": 1,
         # A task whose worker dies is failed at once (KilledWorker: the caller records that patient),
         # not run again on the next worker: Dask's 3 retries killed 4 workers for a patient that
         # crashes its worker, and in 2 of 3 such test runs the nannies then started no new worker
         # and the run waited for ever for the patients still queued.
         "distributed.scheduler.allowed-failures": 0,
+        # The event-loop health check runs every 20 ms in every server (scheduler, nannies, workers):
+        # about 15 ms of CPU per second in the client process alone.  It only warns about a blocked loop.
+        "distributed.admin.tick.interval": "1s",
+        # The statistical profiler samples each worker's running task every 10 ms (about 6 % of an
+        # assessment's CPU); only a performance report reads it.
+        "distributed.worker.profile.enabled": engine.profile,
+        # CPU/memory/network samples for the dashboard (none here) and memory checks 10x a second:
+        # a cohort task runs for 0.3-1 s, so a memory check every 0.5 s still sees a runaway one.
+        "distributed.admin.system-monitor.interval": "2s",
+        "distributed.worker.memory.monitor-interval": "500ms",
     }
-    with dask.config.set(settings):
-        return LocalCluster(n_workers=engine.workers, threads_per_worker=1, processes=engine.processes,
-                            dashboard_address=None, silence_logs=40)
 
 
 class Executor:

@@ -70,9 +70,7 @@ import traceback
 import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterable, Mapping
-
-import pandas as pd
+from typing import TYPE_CHECKING, Any, Callable, Iterable, Mapping
 
 from hipfrac_core.cohort import reviews
 from hipfrac_core.cohort.manifest import ManifestRow
@@ -81,6 +79,9 @@ from hipfrac_core.cohort.worker import row_case
 from hipfrac_core.errors import InputError
 from hipfrac_core.io_utils import atomic_write_bytes, atomic_write_text, safe_join
 from hipfrac_core.parallel import Engine, Executor, TaskResult
+
+if TYPE_CHECKING:  # pandas only where the table is built: a worker process unpickling safe_call needs none of it
+    import pandas as pd
 
 __all__ = ["CohortConfig", "CohortRun", "run_cohort", "safe_call", "load_results", "patient_json_path",
            "manifest_case_inputs", "path_placeholder", "FORMATS"]
@@ -258,6 +259,8 @@ def _flat_row(res: dict) -> dict:
 
 def load_results(out_dir, rows: Iterable[ManifestRow] | None = None) -> pd.DataFrame:
     """The results table from ``out_dir/patients/*.json`` (manifest order when ``rows`` is given)."""
+    import pandas as pd
+
     pdir = Path(out_dir) / "patients"
     if rows is not None:
         paths = [patient_json_path(out_dir, r.patient_id) for r in rows]
