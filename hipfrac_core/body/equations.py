@@ -42,6 +42,7 @@ True
 """
 from __future__ import annotations
 
+import functools
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -161,6 +162,9 @@ def derive_symbolic(*, simplify: bool = True):
 
     ``simplify=False`` skips the (slow) simplification of H; the result is
     mathematically identical (used by the tests to re-derive quickly).
+    Each derivation is done once per process (sympy expressions are
+    immutable; the dict returned is a fresh copy): the generator and the
+    tests that re-derive share it.
 
     Returns
     -------
@@ -170,7 +174,24 @@ def derive_symbolic(*, simplify: bool = True):
         ``H`` (3x3 Matrix), ``C``, ``G`` (3x1 Matrices), ``positions``
         (dict name -> 3-vector in q).
     """
+    d = dict(_derived(bool(simplify)))
+    d["positions"] = dict(d["positions"])
+    return d
+
+
+@functools.cache
+def _derived(simplify: bool) -> dict:
+    """The derivation behind :func:`derive_symbolic`, cached (``simplify=True`` reuses the raw one)."""
     import sympy as sp
+
+    if simplify:
+        d = dict(_derived(False))
+        H = d["H"]
+        # H is symmetric (the Hessian of T in q_d, Eq. A.13), so only i <= j is simplified and mirrored:
+        # the nine-entry simplify gives the same expressions, with a third fewer sympy calls.
+        S = {(i, j): sp.simplify(H[i, j]) for i in range(3) for j in range(i, 3)}
+        d["H"] = sp.Matrix(3, 3, lambda i, j: S[min(i, j), max(i, j)])
+        return d
 
     t = sp.symbols("t")
     l1, l2, l3, lc1, lc2, lc3, m1, m2, m3, I1, I2, I3, kappa, g = params = sp.symbols(
@@ -203,7 +224,9 @@ def derive_symbolic(*, simplify: bool = True):
     qs = sp.symbols("alpha beta gamma")
     qds = sp.symbols("alpha_d beta_d gamma_d")
     qdds = sp.symbols("alpha_dd beta_dd gamma_dd")
-    # Replace derivatives (highest order first) then functions by symbols.
+    # Derivatives and functions of t by plain symbols, all at once: xreplace swaps whole subtrees (a
+    # derivative is matched before the function inside it), the same expressions as ``subs`` (derivatives
+    # first, then functions) in a fraction of its time (no pattern matching).
     subs = {}
     for f, s2 in zip(qf, qdds):
         subs[f.diff(t, 2)] = s2
@@ -217,27 +240,26 @@ def derive_symbolic(*, simplify: bool = True):
     for f in qf:
         fd = f.diff(t)
         e = (T.diff(fd)).diff(t) - T.diff(f) + V.diff(f)
-        eqs.append(e.subs(subs))
+        eqs.append(e.xreplace(subs))
     eqs = sp.Matrix(eqs)
     H = eqs.jacobian(sp.Matrix(qdds))
-    if simplify:
-        H = H.applyfunc(sp.simplify)
-    Gv = sp.Matrix([V.subs(subs).diff(s) for s in qs])
+    Vq = V.xreplace(subs)
+    Gv = sp.Matrix([Vq.diff(s) for s in qs])
     # Eq. (4.4) is linear in q_dd, so C is what remains with q_dd = 0.
-    Cv = eqs.subs({s2: 0 for s2 in qdds}) - Gv
+    Cv = eqs.xreplace({s2: sp.S.Zero for s2 in qdds}) - Gv
     return {
         "params": params,
         "q": qs,
         "qd": qds,
         "qdd": qdds,
-        "T": T.subs(subs),
-        "V": V.subs(subs),
+        "T": T.xreplace(subs),
+        "V": Vq,
         "H": H,
         "C": Cv,
         "G": Gv,
         "positions": {
-            "knee": knee.subs(subs), "hip": hip.subs(subs), "shank_com": r1.subs(subs),
-            "thigh_com": r2.subs(subs), "trunk_com": r3.subs(subs),
+            "knee": knee.xreplace(subs), "hip": hip.xreplace(subs), "shank_com": r1.xreplace(subs),
+            "thigh_com": r2.xreplace(subs), "trunk_com": r3.xreplace(subs),
         },
     }
 

@@ -18,6 +18,11 @@ def _random_params(rng):
                          I3=rng.uniform(1.5, 3.5), kappa=rng.uniform(-0.3, 0.3))
 
 
+# The fresh derivation and the generator share one raw sympy derivation (derive_symbolic caches it per
+# process): one xdist group, so that under ``pytest -n 2`` both run on one worker and it is derived once.
+_ONE_DERIVATION = pytest.mark.xdist_group("fall-equations-derivation")
+
+
 @pytest.fixture(scope="module")
 def sym():
     import sympy as sp
@@ -29,6 +34,7 @@ def sym():
 
 
 @pytest.mark.slow
+@_ONE_DERIVATION
 def test_generated_matches_fresh_sympy_derivation(sym):
     rng = np.random.default_rng(1)
     for _ in range(20):
@@ -47,6 +53,7 @@ def test_generated_matches_fresh_sympy_derivation(sym):
 
 
 @pytest.mark.slow
+@_ONE_DERIVATION
 def test_committed_generated_modules_are_what_the_generator_writes():
     # the scalar and the vectorised module come from one derivation: neither can drift from it
     from pathlib import Path
