@@ -258,7 +258,8 @@ def shaft_axis(contour, cut_point, s_dir, *, spacing_mm: float, n_sections: int 
         # (Only on a tapering shaft -- wider by more than TAPER_SLOPE mm per mm up its straight stretch --
         # does the 6 % move with the field; the phantoms' shafts do not taper, their flare is sharp.)
         k = int(round(FLARE_WINDOW_MM / h))
-        rate = (w[k:] - w[:-k]) / (u[k:] - u[:-k]) if len(w) > k else np.zeros(0)
+        with np.errstate(invalid="ignore"):  # inf - inf past the shaft's end: NaN, dropped by isfinite below
+            rate = (w[k:] - w[:-k]) / (u[k:] - u[:-k]) if len(w) > k else np.zeros(0)
         straight = (u >= 3.0 / h) & (u <= u_top - 3.0 / h) & np.isfinite(w)
         taper = np.polyfit(u[straight], w[straight], 1)[0] if straight.sum() >= 6 else 0.0
         steep = np.flatnonzero(np.isfinite(rate) & (rate > FLARE_SLOPE) & (u[:len(rate)] >= 3.0 / h))
