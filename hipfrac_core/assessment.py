@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import Any, Mapping
+from typing import TYPE_CHECKING, Any, Mapping
 
 from hipfrac_core.assessment_record import build_record, image_input, reproducible
 from hipfrac_core.case import CORRECTION_KINDS, CaseInputs
@@ -45,6 +45,9 @@ from hipfrac_core.patient import ImageLike, Patient
 from hipfrac_core.pipeline import BodyStage, FemurStage
 from hipfrac_core.stages import StageGraph
 from hipfrac_core.two_levels import can_fork
+
+if TYPE_CHECKING:
+    from hipfrac_core.two_levels import ForkedBody
 
 __all__ = ["Patient", "AssessOptions", "FEOptions", "Assessment", "assess", "CORRECTION_KINDS", "FE_CASES"]
 
@@ -168,7 +171,8 @@ class Assessment:
 
 
 def assess(patient: Patient | CaseInputs, *, options: AssessOptions | None = None, corrections=(),
-           graph: StageGraph | None = None, fork_body: bool = False) -> Assessment:
+           graph: StageGraph | None = None, fork_body: bool = False,
+           body_child: "ForkedBody | None" = None) -> Assessment:
     """Assess one patient with the two-level model (Figure 3.1).
 
     Parameters
@@ -188,6 +192,12 @@ def assess(patient: Patient | CaseInputs, *, options: AssessOptions | None = Non
         segments the hip and prepares the FE (:mod:`hipfrac_core.two_levels`;
         Linux; the same results).  For a command that assesses one case per
         process; off by default (a server or a worker does not fork).
+    body_child : ForkedBody, optional
+        A child already computing this case's body level on ``graph``
+        (:class:`~hipfrac_core.two_levels.ForkedBody`, started by the caller
+        before the femur level's modules were imported, as ``run_case`` does
+        for ``hipfrac assess``); used as ``fork_body`` uses its own.  The
+        caller closes it.
 
     Returns
     -------
@@ -213,6 +223,8 @@ def assess(patient: Patient | CaseInputs, *, options: AssessOptions | None = Non
     if patient.hip is None:
         raise InputError("the patient has no hip image; expected a path or a DXAImage in Patient.hip")
     graph = graph if graph is not None else StageGraph()
+    if body_child is not None and body_child.graph is not graph:
+        raise ValueError("body_child computes on another stage graph than this assessment's")
     timing: dict[str, float] = {}
     t0 = time.perf_counter()
 
@@ -228,8 +240,8 @@ def assess(patient: Patient | CaseInputs, *, options: AssessOptions | None = Non
     # after loading, so that an unreadable file is refused by the loader's message
     chash, inputs = case.hash, case.inputs
     workspace = None
-    if fork_body and can_fork():
-        workspace = _femur_while_body_forks(graph, case, tick)
+    if body_child is not None or (fork_body and can_fork()):
+        workspace = _femur_while_body_forks(graph, case, tick, body_child)
     body = graph.body(case)
     tick("body_level")
     warnings = list(body.warnings)
@@ -250,8 +262,9 @@ def assess(patient: Patient | CaseInputs, *, options: AssessOptions | None = Non
                       body=body, geometry=femur.geometry, fe=dict(femur.fe), tscore=femur.tscore)
 
 
-def _femur_while_body_forks(graph: StageGraph, case: CaseInputs, tick) -> Any:
-    """Fork the body level (:class:`~hipfrac_core.two_levels.ForkedBody`), segment and prepare the FE meanwhile, join.
+def _femur_while_body_forks(graph: StageGraph, case: CaseInputs, tick, child: "ForkedBody | None" = None) -> Any:
+    """Fork the body level (:class:`~hipfrac_core.two_levels.ForkedBody`; or ``child``, forked already),
+    segment and prepare the FE meanwhile, join.
 
     Returns the prepared :class:`~hipfrac_core.femur.analysis.FEWorkspace`
     (None when the segmentation failed: the femur level then reports it).
@@ -262,7 +275,7 @@ def _femur_while_body_forks(graph: StageGraph, case: CaseInputs, tick) -> Any:
     from hipfrac_core.femur.analysis import FEWorkspace, prepare_femur_fe
     from hipfrac_core.two_levels import ForkedBody
 
-    child = ForkedBody(graph, case)
+    child = child if child is not None else ForkedBody(graph, case)
     try:
         geom = graph.segmentation(case)
         tick("segmentation")

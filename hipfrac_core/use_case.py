@@ -44,6 +44,7 @@ if TYPE_CHECKING:
     from hipfrac_core.assessment import Assessment
     from hipfrac_core.report.trend import Trend
     from hipfrac_core.stages import StageGraph
+    from hipfrac_core.two_levels import ForkedBody
 
 __all__ = ["CaseRun", "run_case", "case_ensemble", "refuse_swapped_images"]
 
@@ -202,7 +203,11 @@ def run_case(case: CaseInputs, *, out: str | os.PathLike | None = None, graph: "
     fork_body : bool
         Compute the body level in a forked child while this process prepares
         the femur level (:func:`hipfrac_core.assessment.assess`; the same
-        results): for a command that runs one case per process.
+        results), and with ``out`` render the report there too
+        (:class:`~hipfrac_core.two_levels.ForkedBody` with ``report=True``):
+        for a command that runs one case per process.  The child is forked
+        once the inputs are checked and the images read, before the femur
+        level's modules are imported, which only this process needs.
 
     Returns
     -------
@@ -213,7 +218,6 @@ def run_case(case: CaseInputs, *, out: str | os.PathLike | None = None, graph: "
     HipfracError
         Inputs, output folder or store key that cannot be used -- before any computing.
     """
-    from hipfrac_core.assessment import assess
     from hipfrac_core.stages import StageGraph
 
     if not isinstance(case, CaseInputs):
@@ -232,7 +236,29 @@ def run_case(case: CaseInputs, *, out: str | os.PathLike | None = None, graph: "
                 store.require_key()
     graph = graph if graph is not None else StageGraph()
     refuse_swapped_images(case, graph)
-    a = assess(case, graph=graph, fork_body=fork_body)
+    child = None
+    if fork_body:
+        from hipfrac_core.two_levels import ForkedBody, can_fork
+
+        if can_fork():  # forked with the images read and before the femur level's imports (assessment's)
+            child = ForkedBody(graph, case, report=folder is not None)
+    try:
+        return _run(case, graph, child, folder=folder, ensemble=ensemble, sensitivity=sensitivity,
+                    include_identifiers=include_identifiers, replace=replace, db=db, patient_key=patient_key,
+                    pid=pid, key_file=key_file, before_publish=before_publish)
+    finally:
+        if child is not None:
+            child.close()
+
+
+def _run(case: CaseInputs, graph: "StageGraph", child: "ForkedBody | None", *, folder: Path | None,
+         ensemble: Mapping[str, Any] | None, sensitivity: bool, include_identifiers: bool, replace: bool,
+         db: str | None, patient_key: str | None, pid: str | None, key_file: str | os.PathLike | None,
+         before_publish: Callable[["Assessment"], None] | None) -> CaseRun:
+    """Steps 2-5 of :func:`run_case` (its inputs checked; ``child`` computing the body level, or None)."""
+    from hipfrac_core.assessment import assess
+
+    a = assess(case, graph=graph, body_child=child)
     timing = dict(a.timing_s)
     warnings = list(a.warnings)
     ens = None
@@ -267,7 +293,8 @@ def run_case(case: CaseInputs, *, out: str | os.PathLike | None = None, graph: "
 
         try:
             files = dict(write_report(a, folder, include_identifiers=include_identifiers, ensemble=ens, trend=trend,
-                                      replace=replace, on_rendered=rendered))
+                                      replace=replace, on_rendered=rendered,
+                                      render=child.render if child is not None else None))
         except BaseException:  # whatever stopped the publishing (re-raised): the visit goes with its report
             if filed is not None and filed["new"]:
                 aid = filed["assessment_id"]

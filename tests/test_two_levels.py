@@ -4,7 +4,9 @@ The fork path must be invisible in the results: the same record, the same
 FE arrays bit for bit, the same failure when a step fails, and the same
 answer when the child dies.  That the child really did the body level is
 seen in a fresh interpreter: the parent never imports scipy.integrate, which
-only the fall uses.
+only the fall uses.  With ``report=True`` (``hipfrac assess``) the child also
+renders the report: the same bytes as rendered here, and a child that dies
+first leaves the rendering to this process.
 """
 from __future__ import annotations
 
@@ -121,3 +123,68 @@ def test_the_child_computes_the_body_level():
     assert p.returncode == 0, p.stderr
     d = json.loads(p.stdout.splitlines()[-1])
     assert d == {"integrate_in_parent": False, "same": True, "ok": True}
+
+
+_KW = {"include_identifiers": False, "formats": ("json", "pdf", "html"), "ensemble": None, "trend": None}
+
+
+def test_the_report_rendered_by_the_child_is_the_one_rendered_here(case, serial):
+    """``report=True``: the child renders the finished assessment's files, byte for byte the serial ones."""
+    from hipfrac_core.report import render_report
+
+    g = StageGraph()
+    g.image(case, "hip")
+    g.image(case, "whole_body")
+    with ForkedBody(g, case, report=True) as child:
+        child.join()
+        assert g.entries(("body",))  # the body level came back first
+        got = child.render(serial, **_KW)
+        assert child.render(serial, **_KW) is None  # one rendering per child: then the caller renders
+    assert got == render_report(serial, **_KW)
+
+
+class _DyingRenderer(StageGraph):
+    """A graph whose child dies once the body level is sent (while it loads the report modules)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.parent = os.getpid()
+
+    def entries(self, stages):
+        out = super().entries(stages)
+        if os.getpid() != self.parent:
+            import threading
+
+            threading.Timer(0.0, lambda: os.kill(os.getpid(), signal.SIGKILL)).start()
+        return out
+
+
+def test_a_child_killed_before_rendering_leaves_the_report_to_this_process(case, serial, tmp_path):
+    from hipfrac_core.report import read_report_set, render_report, write_report
+
+    g = _DyingRenderer()
+    g.image(case, "hip")
+    g.image(case, "whole_body")
+    child = ForkedBody(g, case, report=True)
+    try:
+        child.join()
+        assert child.render(serial, **_KW) is None  # nothing came back
+    finally:
+        child.close()
+    files = write_report(serial, tmp_path / "r", render=lambda a, **kw: None)  # a renderer with nothing
+    assert read_report_set(tmp_path / "r")["case_hash"] == serial.case_hash
+    assert files["pdf"].read_bytes() == render_report(serial, **_KW)["pdf"]
+
+
+def test_run_case_forks_before_the_femur_level_and_writes_the_serial_report(case, tmp_path):
+    """``run_case(fork_body=True)``: the files of the same assessment rendered by the child and here agree."""
+    from hipfrac_core.report import read_report_set, render_report
+    from hipfrac_core.use_case import run_case
+
+    run = run_case(case, out=tmp_path / "r", fork_body=True)
+    assert run
+    rep = read_report_set(tmp_path / "r")
+    here = render_report(run.assessment, **_KW)
+    assert (tmp_path / "r" / "report.pdf").read_bytes() == here["pdf"]
+    assert (tmp_path / "r" / "report.html").read_bytes() == here["html"]
+    assert json.loads(here["json"]) == rep

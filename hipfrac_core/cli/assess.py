@@ -212,13 +212,53 @@ def assess_and_report(patient, *, options, corrections, out, include_identifiers
     return 0 if run else 1
 
 
+#: Imported by pydicom only to download its test files (pydicom.data), which ``hipfrac assess`` never does.
+_PYDICOM_DOWNLOADERS = ("requests", "tqdm")
+
+
+def _start_process() -> None:
+    """Set up this process for one case in two processes (:mod:`hipfrac_core.two_levels`), before numpy loads.
+
+    * One BLAS thread: the forked child computes beside this process on the
+      cores there are, and OpenBLAS's idle threads spin on them after each
+      call (about 0.3 s of CPU per run on 2 cores); a user's
+      ``OPENBLAS_NUM_THREADS`` is kept.  The results are the same bit for
+      bit (tests/test_two_levels.py compares the paths).
+    * pydicom without requests and tqdm, which its test-file downloader
+      imports (0.05 s of CPU before any image is read); pydicom falls back to
+      urllib for those downloads, and both import normally afterwards.
+    """
+    import os
+    import sys
+
+    if "numpy" not in sys.modules:  # too late once numpy (and OpenBLAS) is loaded: a caller's process
+        os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    if "pydicom" in sys.modules:
+        return
+    blocked = [m for m in _PYDICOM_DOWNLOADERS if m not in sys.modules]
+    for m in blocked:
+        sys.modules[m] = None  # type: ignore[assignment]  # import of it raises ImportError
+    try:
+        import pydicom  # noqa: F401
+    except ImportError:
+        pass  # the loader says what is missing when a DICOM is read
+    finally:
+        for m in blocked:
+            if m in sys.modules and sys.modules[m] is None:
+                del sys.modules[m]
+
+
 def run(args) -> int:
-    from hipfrac_core.femur.geometry import Correction
+    _start_process()
     from hipfrac_core.patient import Patient
     from hipfrac_core.report import prepare_output_folder
 
-    corrections: tuple[Correction, ...] = ()
+    corrections: tuple = ()
     if args.head_circle:
+        # hipfrac_core.femur (the whole femur level) only when asked: the body level's child is forked
+        # before this process imports it (hipfrac_core.use_case.run_case)
+        from hipfrac_core.femur.geometry import Correction
+
         corrections = (Correction("head_circle", list(parse_head_circle(args.head_circle))),)
     patient = Patient(hip=args.hip, whole_body=args.whole_body, sex=args.sex, height_m=args.height,
                       mass_kg=args.weight, age_years=args.age, stt_m=stt_option_m(args.stt),

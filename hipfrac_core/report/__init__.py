@@ -32,6 +32,7 @@ import json
 from functools import lru_cache
 from importlib import resources
 from pathlib import Path
+from typing import Callable
 
 from hipfrac_core.errors import InputError, OutputError
 from hipfrac_core.io_utils import safe_join, to_jsonable
@@ -40,7 +41,7 @@ from hipfrac_core.report.publish import check_target, publish_folder
 from hipfrac_core.report.report_set import case_hash_of, is_report_file, read_report_set, sibling_digests
 from hipfrac_core.report.trend import Trend
 
-__all__ = ["write_report", "report_set_sha256", "build_report_dict", "validate_report", "load_schema", "prepare_output_folder",
+__all__ = ["write_report", "render_report", "report_set_sha256", "build_report_dict", "validate_report", "load_schema", "prepare_output_folder",
            "read_report_set", "default_report_folder", "REPORT_FILES", "REPORTS_ROOT_NAME", "Trend"]
 
 REPORT_FILES = {"json": "report.json", "pdf": "report.pdf", "html": "report.html"}
@@ -210,14 +211,53 @@ def report_set_sha256(files: dict[str, bytes]) -> str:
     return h.hexdigest()
 
 
+def render_report(assessment, *, include_identifiers: bool = False, formats=("json", "pdf", "html"),
+                  ensemble=None, trend: Trend | None = None) -> dict[str, bytes]:
+    """The bytes of each report file of ``assessment`` by format, rendered in memory (nothing is written).
+
+    What :func:`write_report` publishes; arguments as its.  The same
+    assessment gives the same bytes in any process (the PDF is dated by the
+    record), so the rendering can run in a forked child that has the report
+    modules loaded (:class:`hipfrac_core.two_levels.ForkedBody`).
+
+    Returns
+    -------
+    dict
+        format ("json", "pdf", "html") -> the file's bytes.
+    """
+    from hipfrac_core.report.figures import all_figures
+    from hipfrac_core.report.html import build_html
+    from hipfrac_core.report.pdf import build_pdf
+
+    rep = build_report_dict(assessment, include_identifiers=include_identifiers,
+                            files=[REPORT_FILES[f] for f in formats], ensemble=ensemble, trend=trend)
+    rep = to_jsonable(rep)
+    figs = all_figures(assessment, rep) if {"pdf", "html"} & set(formats) else {}
+    payload = {}
+    if "pdf" in formats:
+        payload["pdf"] = build_pdf(rep, figs)
+    if "html" in formats:
+        payload["html"] = build_html(rep, figs)
+    if "json" in formats:
+        # report.json names its siblings' digests: a PDF/HTML of another run never passes for this set's
+        rep["report"]["sha256"] = sibling_digests(payload)
+        validate_report(rep)
+        payload["json"] = (json.dumps(rep, indent=2) + "\n").encode("utf-8")
+    return payload
+
+
+#: ``render=`` of :func:`write_report`: renders elsewhere with :func:`render_report`'s arguments (None: not done).
+Renderer = Callable[..., "dict[str, bytes] | None"]
+
+
 def write_report(assessment, out_dir, *, include_identifiers: bool = False,
                  formats=("json", "pdf", "html"), ensemble=None, trend: Trend | None = None,
-                 replace: bool = False, on_rendered=None) -> dict[str, Path]:
+                 replace: bool = False, on_rendered=None, render: Renderer | None = None) -> dict[str, Path]:
     """Publish report.json / report.pdf / report.html for ``assessment`` as the contents of ``out_dir``.
 
-    Everything is rendered in memory first; then the files replace the
-    folder's earlier report set all together or not at all (see
-    :mod:`hipfrac_core.report.publish`).  Units are in every label of the PDF/HTML.
+    Everything is rendered in memory first (:func:`render_report`); then the
+    files replace the folder's earlier report set all together or not at all
+    (see :mod:`hipfrac_core.report.publish`).  Units are in every label of the PDF/HTML.
     ``ensemble`` (see :func:`build_report_dict`) adds the fall-ensemble
     section to the PDF and HTML and ``ensemble`` to report.json; ``trend``
     (see :func:`build_report_dict`) the "Trend over visits" section and
@@ -227,6 +267,11 @@ def write_report(assessment, out_dir, *, include_identifiers: bool = False,
     (:func:`report_set_sha256`) after rendering and before anything is
     written (the case store files its pending visit with it).
     With ``include_identifiers`` every file is written mode 0600 (owner only).
+    ``render``, when given, is called with the assessment and
+    :func:`render_report`'s keyword arguments and returns the same bytes
+    rendered elsewhere (``hipfrac assess``: a forked child that loaded the
+    report modules while this process computed the femur level), or None:
+    then they are rendered here.
 
     Returns
     -------
@@ -239,10 +284,6 @@ def write_report(assessment, out_dir, *, include_identifiers: bool = False,
         ``out_dir`` cannot take the report (see :func:`prepare_output_folder`);
         nothing is written then.
     """
-    from hipfrac_core.report.figures import all_figures
-    from hipfrac_core.report.html import build_html
-    from hipfrac_core.report.pdf import build_pdf
-
     unknown = set(formats) - set(REPORT_FILES)
     if unknown:
         raise InputError(f"unknown report format(s) {sorted(unknown)}; expected some of {sorted(REPORT_FILES)}")
@@ -251,21 +292,10 @@ def write_report(assessment, out_dir, *, include_identifiers: bool = False,
         safe_join(out, REPORT_FILES[f])  # a name that would leave the folder is refused before any work
     # refuse a folder that cannot take the set before the (slow) rendering
     prepare_output_folder(out, case_hash=getattr(assessment, "case_hash", None), replace=replace)
-    rep = build_report_dict(assessment, include_identifiers=include_identifiers,
-                            files=[REPORT_FILES[f] for f in formats], ensemble=ensemble, trend=trend)
-    rep = to_jsonable(rep)
-    figs = all_figures(assessment, rep) if {"pdf", "html"} & set(formats) else {}
-    payload = {}
-    # Render everything before writing anything.
-    if "pdf" in formats:
-        payload["pdf"] = build_pdf(rep, figs)
-    if "html" in formats:
-        payload["html"] = build_html(rep, figs)
-    if "json" in formats:
-        # report.json names its siblings' digests: a PDF/HTML of another run never passes for this set's
-        rep["report"]["sha256"] = sibling_digests(payload)
-        validate_report(rep)
-        payload["json"] = (json.dumps(rep, indent=2) + "\n").encode("utf-8")
+    kw = {"include_identifiers": include_identifiers, "formats": tuple(formats), "ensemble": ensemble, "trend": trend}
+    payload = render(assessment, **kw) if render is not None else None
+    if payload is None or set(payload) != set(formats):  # not rendered elsewhere: here (an error is raised here)
+        payload = render_report(assessment, **kw)
     if on_rendered is not None:
         on_rendered(report_set_sha256({REPORT_FILES[f]: payload[f] for f in formats}))
     published = publish_folder(out, {REPORT_FILES[f]: payload[f] for f in formats}, recognise=is_report_file,
