@@ -172,6 +172,78 @@ def _time_cli(patient, element: str, repeat: int, trees: dict[str, str | None], 
     return out
 
 
+#: One fresh process on the serial path, timed step by step in CPU seconds (what ``hipfrac assess`` must do).
+_FLOOR_PROGRAM = r"""
+import json, sys, tempfile, time
+from pathlib import Path
+c = time.process_time()
+out = {"start": c}  # the interpreter's own start (before this line)
+def lap(name):
+    global c
+    n = time.process_time(); out[name] = n - c; c = n
+from hipfrac_core.cli.assess import _start_process
+_start_process(); lap("imports: pydicom, numpy (before the fork)")
+import hipfrac_core.assessment, hipfrac_core.use_case; lap("imports: femur level (scipy, skfem, skimage, cv2)")
+import scipy.integrate, scipy.optimize, hipfrac_core.body.level; lap("imports: body level (scipy.optimize/integrate)")
+from hipfrac_core.two_levels import _load_report_modules
+_load_report_modules(); lap("imports: report (reportlab, jsonschema, PIL)")
+from hipfrac_core.assessment import assess
+from hipfrac_core.case import CaseInputs
+from hipfrac_core.demo import demo_patient
+from hipfrac_core.options import AssessOptions, FEOptions
+from hipfrac_core.report import render_report
+case = CaseInputs(demo_patient(), AssessOptions(fe=FEOptions(element=sys.argv[1])), ())
+lap("imports: the rest")
+a = assess(case); lap("assessment (first call)")
+t = a.timing_s
+out["  of which body level"] = t.get("body_level", 0.0)
+files = render_report(a); lap("report rendering (first call)")
+print(json.dumps(out))
+"""
+
+
+def _time_floor(element: str, repeat: int, pycache: str | None) -> dict[str, list[float]]:
+    """CPU seconds per step of the serial path in fresh processes (:data:`_FLOOR_PROGRAM`), ``repeat`` runs."""
+    import json
+
+    tree = str(Path(__file__).resolve().parents[1])
+    out: dict[str, list[float]] = {}
+    for _ in range(repeat):
+        _, _, p = _time_process([sys.executable, "-c", _FLOOR_PROGRAM, element], _cli_env(tree, pycache), tree)
+        if p.returncode != 0:
+            raise SystemExit(f"the floor program failed ({p.returncode}): {p.stderr.strip()[-400:]}")
+        for k, v in json.loads(p.stdout.splitlines()[-1]).items():
+            out.setdefault(k, []).append(float(v))
+    return out
+
+
+def _print_floor(floor: dict[str, list[float]], cli_wall: float | None, pass_cpu: float) -> None:
+    """The serial path's CPU by step (median of the runs) and what two processes can make of it."""
+    med = {k: statistics.median(v) for k, v in floor.items()}
+    print("\nthe floor: CPU s of one fresh process on the serial path, by step (median; issue 25)")
+    print(f"{'step':52s} {'CPU s':>7s}")
+    print(f"{'interpreter start (python -c pass, its whole CPU)':52s} {pass_cpu:7.3f}")
+    total = pass_cpu
+    for k, v in med.items():
+        if k == "start":
+            continue
+        print(f"{k:52s} {v:7.3f}")
+        if not k.startswith("  "):
+            total += v
+    print(f"{'serial total':52s} {total:7.3f}")
+    body = med.get("  of which body level", 0.0) + med.get("imports: body level (scipy.optimize/integrate)", 0.0)
+    report = med.get("imports: report (reportlab, jsonschema, PIL)", 0.0)
+    rendering = med.get("report rendering (first call)", 0.0)
+    # the fork path: the child does the body level and loads the report modules; the rendering itself follows
+    # the femur level, so it stays on the path whichever process does it
+    path = total - body - report
+    label = "fork path, parent's chain (total - body - report imports)"
+    print(f"{label:52s} {path:7.3f}")
+    print(f"{'  of which rendering after the femur level':52s} {rendering:7.3f}")
+    if cli_wall is not None:
+        print(f"{'hipfrac assess measured (wall, median)':52s} {cli_wall:7.3f}")
+
+
 def _spread(v: list[float]) -> str:
     """Median [min-max] of ``v``."""
     return f"{statistics.median(v):6.2f} [{min(v):.2f}-{max(v):.2f}]"
@@ -234,6 +306,7 @@ def main() -> None:
         trees = {"after": str(Path(__file__).resolve().parents[1]), **({"before": args.baseline} if args.baseline else {})}
         with tempfile.TemporaryDirectory(prefix="bench-assess-pyc-") as pyc:
             cli = _time_cli(patient, args.element, args.cli_repeat, trees, pyc if args.bytecode == "cache" else None)
+            floor = _time_floor(args.element, args.cli_repeat, pyc if args.bytecode == "cache" else None)
         waits["hipfrac assess (CLI, 3 files)"] = cli["after"]
     print("\nwhat a person waits for (s; median and range of the runs; CPU = the process's own CPU time, which a")
     print("busy machine inflates less than the wall clock; issue 25)")
@@ -251,6 +324,8 @@ def main() -> None:
         bytecode = ("cached in a temporary folder" if args.bytecode == "cache"
                     else f"PYTHONDONTWRITEBYTECODE={os.environ.get('PYTHONDONTWRITEBYTECODE', '')!r}")
         _print_cli(cli, TARGETS["hipfrac assess (CLI, 3 files)"], args.cli_repeat, bytecode)
+        _print_floor(floor, statistics.median(x[0] for x in cli["after"]),
+                     statistics.median(x[1] for x in cli[PASS]))
     if "before" in cli:
         print(f"\nhipfrac assess as a process, before ({args.baseline}) and after (this tree), round-robin, "
               f"median of {args.cli_repeat} (s)")

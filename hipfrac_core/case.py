@@ -173,6 +173,7 @@ class CaseInputs:
     corrections: tuple["Correction", ...] = ()
 
     def __post_init__(self) -> None:
+        from hipfrac_core.femur.geometry import Correction
         from hipfrac_core.options import AssessOptions
         from hipfrac_core.patient import Patient
 
@@ -183,8 +184,6 @@ class CaseInputs:
         elif not isinstance(self.options, AssessOptions):
             raise TypeError(f"a case's options are AssessOptions, got {type(self.options).__name__}")
         corr = tuple(self.corrections)
-        if corr:  # the femur package (its whole level) only for corrections to check: hipfrac assess forks first
-            from hipfrac_core.femur.geometry import Correction
         kinds = []
         for c in corr:
             if not isinstance(c, Correction):

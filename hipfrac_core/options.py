@@ -70,10 +70,9 @@ class FEOptions:
         if self.load_model == "normal" and self.element != "p1":
             raise InputError("the normal-pressure load model is implemented for P1 elements only; "
                              "use element p1 or the uniform load model")
-        if self.max_area_mm2 is not None:  # the femur level's modules only for an area to check (None is valid)
-            from hipfrac_core.femur.mesh import check_max_area
+        from hipfrac_core.femur.mesh import check_max_area  # triangle, matplotlib: only when options are made
 
-            check_max_area(self.max_area_mm2)  # refused before any computing (the size cap comes at meshing)
+        check_max_area(self.max_area_mm2)  # refused before any computing (the size cap comes at meshing)
 
     def flat(self) -> dict[str, Any]:
         """The record's and the case hash's spelling (``fe_element``, ...; see the module doc)."""

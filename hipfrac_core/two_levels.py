@@ -16,10 +16,13 @@ process segments the hip and prepares the FE
 
 With ``report=True`` (``hipfrac assess``) the child then loads the report
 modules (reportlab, jsonschema, the figures) and waits for the finished
-assessment: :meth:`ForkedBody.render` sends it and gets the report files'
-bytes back (:func:`hipfrac_core.report.render_report`), so neither those
-imports nor the rendering's own are this process's.  A child forked before
-the femur level's modules are imported leaves those to this process alone.
+assessment: :meth:`ForkedBody.render` draws the figures of the live
+objects (overlay, heat map; this process has their modules and would
+otherwise wait for the child's imports), sends both and gets the report
+files' bytes back (:func:`hipfrac_core.report.render_report`), so neither
+the report's imports nor most of its rendering are this process's.  The child is forked
+once the modules both processes need are loaded (the femur level's: the
+child unpickles the assessment it renders), so that none is imported twice.
 
 The results are bitwise those of the serial path: the child runs the same
 code on the same inputs, and pickling keeps every float and byte
@@ -251,6 +254,11 @@ class ForkedBody:
         self.join()
         out: dict[str, bytes] | None = None
         try:
+            if {"pdf", "html"} & set(kwargs.get("formats", ("pdf",))):
+                # drawn here while the child may still be loading the report modules; the same bytes there
+                from hipfrac_core.report.figures import live_figures
+
+                kwargs = {**kwargs, "figures": live_figures(assessment)}
             _send(self._write, pickle.dumps((assessment, kwargs), protocol=pickle.HIGHEST_PROTOCOL))
             data = _receive(self._read)
             out = pickle.loads(data) if data else None

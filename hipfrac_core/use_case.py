@@ -206,8 +206,9 @@ def run_case(case: CaseInputs, *, out: str | os.PathLike | None = None, graph: "
         results), and with ``out`` render the report there too
         (:class:`~hipfrac_core.two_levels.ForkedBody` with ``report=True``):
         for a command that runs one case per process.  The child is forked
-        once the inputs are checked and the images read, before the femur
-        level's modules are imported, which only this process needs.
+        once the inputs are checked, the images read and the modules both
+        processes need imported (a child forked before the femur level's
+        imports made them twice: 0.36 s more CPU for no shorter path).
 
     Returns
     -------
@@ -236,11 +237,14 @@ def run_case(case: CaseInputs, *, out: str | os.PathLike | None = None, graph: "
                 store.require_key()
     graph = graph if graph is not None else StageGraph()
     refuse_swapped_images(case, graph)
+    # imported before the fork: the child needs the femur level's modules too (to unpickle the assessment it renders)
+    import hipfrac_core.assessment  # noqa: F401
+
     child = None
     if fork_body:
         from hipfrac_core.two_levels import ForkedBody, can_fork
 
-        if can_fork():  # forked with the images read and before the femur level's imports (assessment's)
+        if can_fork():  # forked with the inputs checked, the images read and the modules both processes use loaded
             child = ForkedBody(graph, case, report=folder is not None)
     try:
         return _run(case, graph, child, folder=folder, ensemble=ensemble, sensitivity=sensitivity,

@@ -176,7 +176,7 @@ def test_a_child_killed_before_rendering_leaves_the_report_to_this_process(case,
     assert files["pdf"].read_bytes() == render_report(serial, **_KW)["pdf"]
 
 
-def test_run_case_forks_before_the_femur_level_and_writes_the_serial_report(case, tmp_path):
+def test_run_case_forks_and_publishes_the_report_rendered_by_the_child(case, tmp_path):
     """``run_case(fork_body=True)``: the files of the same assessment rendered by the child and here agree."""
     from hipfrac_core.report import read_report_set, render_report
     from hipfrac_core.use_case import run_case

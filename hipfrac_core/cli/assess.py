@@ -255,8 +255,6 @@ def run(args) -> int:
 
     corrections: tuple = ()
     if args.head_circle:
-        # hipfrac_core.femur (the whole femur level) only when asked: the body level's child is forked
-        # before this process imports it (hipfrac_core.use_case.run_case)
         from hipfrac_core.femur.geometry import Correction
 
         corrections = (Correction("head_circle", list(parse_head_circle(args.head_circle))),)

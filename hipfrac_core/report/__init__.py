@@ -119,7 +119,7 @@ def validate_report(rep: dict) -> None:
 
 
 def build_report_dict(assessment, *, include_identifiers: bool = False, files=(), ensemble=None,
-                      trend: Trend | None = None) -> dict:
+                      trend: Trend | None = None, validate: bool = True) -> dict:
     """The report JSON: the assessment record (de-identified unless asked) plus report metadata.
 
     ``fall_conditions``: the conditions the fall was simulated with, from the
@@ -138,6 +138,9 @@ def build_report_dict(assessment, *, include_identifiers: bool = False, files=()
     T-score SD, neck FRI, impact force N) only when it has more than one
     visit.  A trend that does not mark this assessment's visit raises
     ``ValueError`` (it would be another patient's or another case's).
+
+    ``validate=False`` leaves the schema check to the caller
+    (:func:`render_report` checks the finished report.json once).
     """
     from hipfrac_core.report import content as C
 
@@ -158,7 +161,8 @@ def build_report_dict(assessment, *, include_identifiers: bool = False, files=()
         if not any(v.current for v in trend.visits):
             raise ValueError("the trend does not include this assessment's visit (no visit is marked current)")
         rep["trend"] = to_jsonable(trend.to_dict())
-    validate_report(rep)
+    if validate:
+        validate_report(rep)
     return rep
 
 
@@ -212,13 +216,15 @@ def report_set_sha256(files: dict[str, bytes]) -> str:
 
 
 def render_report(assessment, *, include_identifiers: bool = False, formats=("json", "pdf", "html"),
-                  ensemble=None, trend: Trend | None = None) -> dict[str, bytes]:
+                  ensemble=None, trend: Trend | None = None, figures=None) -> dict[str, bytes]:
     """The bytes of each report file of ``assessment`` by format, rendered in memory (nothing is written).
 
     What :func:`write_report` publishes; arguments as its.  The same
     assessment gives the same bytes in any process (the PDF is dated by the
     record), so the rendering can run in a forked child that has the report
     modules loaded (:class:`hipfrac_core.two_levels.ForkedBody`).
+    ``figures``: some figures drawn already, by name
+    (:func:`hipfrac_core.report.figures.live_figures`), used as they are.
 
     Returns
     -------
@@ -229,10 +235,13 @@ def render_report(assessment, *, include_identifiers: bool = False, formats=("js
     from hipfrac_core.report.html import build_html
     from hipfrac_core.report.pdf import build_pdf
 
+    # validated once, finished (the JSON adds only its siblings' digests): 0.02 s of a 0.17 s rendering
     rep = build_report_dict(assessment, include_identifiers=include_identifiers,
-                            files=[REPORT_FILES[f] for f in formats], ensemble=ensemble, trend=trend)
+                            files=[REPORT_FILES[f] for f in formats], ensemble=ensemble, trend=trend, validate=False)
     rep = to_jsonable(rep)
-    figs = all_figures(assessment, rep) if {"pdf", "html"} & set(formats) else {}
+    if "json" not in formats:
+        validate_report(rep)
+    figs = all_figures(assessment, rep, drawn=figures) if {"pdf", "html"} & set(formats) else {}
     payload = {}
     if "pdf" in formats:
         payload["pdf"] = build_pdf(rep, figs)

@@ -155,8 +155,10 @@ class _Canvas:
                 im.paste(tile, (int(at[0]), int(at[1] - tile.size[1] / 2)))
             else:
                 d.text(at, s, font=f, fill=(0, 0, 0), anchor=anchor)
+        from hipfrac_core.report.raster import PNG_COMPRESS_LEVEL
+
         buf = io.BytesIO()
-        im.save(buf, format="PNG")
+        im.save(buf, format="PNG", compress_level=PNG_COMPRESS_LEVEL)
         return buf.getvalue()
 
 

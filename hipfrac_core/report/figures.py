@@ -33,7 +33,7 @@ import numpy as np
 from hipfrac_core.report.fall_conditions import single_fall_label, standard_of
 
 __all__ = ["PRINT_DPI", "SHOWN_WIDTH_MM", "overlay_png", "heatmap_png", "force_history_png", "fri_bars_png", "ensemble_png", "trend_png",
-           "all_figures",
+           "all_figures", "live_figures", "LIVE_FIGURES",
            "CASE_LABELS", "ENSEMBLE_CASE_LABELS", "ENSEMBLE_CASE_COLOURS",
            "report_crop_box", "pad_to_aspect", "REPORT_CROP_MARGIN_MM", "PAD_RGB"]
 
@@ -139,8 +139,10 @@ def overlay_png(assessment) -> bytes | None:
     r0, r1, c0, c1 = box
     rgb = np.asarray(render_overlay(img, geo), dtype=np.uint8)[r0:r1, c0:c1]
     rgb, _ = pad_to_aspect(rgb, img.shape[0] / img.shape[1])
+    from hipfrac_core.report.raster import PNG_COMPRESS_LEVEL
+
     buf = io.BytesIO()
-    Image.fromarray(np.ascontiguousarray(rgb)).save(buf, format="PNG")
+    Image.fromarray(np.ascontiguousarray(rgb)).save(buf, format="PNG", compress_level=PNG_COMPRESS_LEVEL)
     return buf.getvalue()
 
 
@@ -315,8 +317,29 @@ def trend_png(record: dict) -> bytes | None:
     return _png(fig)
 
 
-def all_figures(assessment, record: dict) -> dict[str, bytes | None]:
-    """Every report figure by name (None where unavailable)."""
-    return {"overlay": overlay_png(assessment), "heatmap": heatmap_png(assessment),
-            "force_history": force_history_png(record), "fri_bars": fri_bars_png(record),
-            "ensemble": ensemble_png(record), "trend": trend_png(record)}
+#: The figures drawn from an assessment's live objects (image, segmentation, FE fields); the rest need only its record.
+LIVE_FIGURES = ("overlay", "heatmap")
+
+
+def live_figures(assessment) -> dict[str, bytes | None]:
+    """The figures of :data:`LIVE_FIGURES` by name (for :func:`all_figures`'s ``drawn``)."""
+    return {"overlay": overlay_png(assessment), "heatmap": heatmap_png(assessment)}
+
+
+def all_figures(assessment, record: dict, *, drawn=None) -> dict[str, bytes | None]:
+    """Every report figure by name (None where unavailable).
+
+    ``drawn``: figures drawn already, by name (e.g. :func:`live_figures` in
+    the process that computed the assessment, while another renders the
+    report), used as they are: the same bytes as drawn here.
+    """
+    done = dict(drawn or {})
+
+    def fig(name: str, draw):
+        return done[name] if name in done else draw()
+
+    return {"overlay": fig("overlay", lambda: overlay_png(assessment)),
+            "heatmap": fig("heatmap", lambda: heatmap_png(assessment)),
+            "force_history": fig("force_history", lambda: force_history_png(record)),
+            "fri_bars": fig("fri_bars", lambda: fri_bars_png(record)),
+            "ensemble": fig("ensemble", lambda: ensemble_png(record)), "trend": fig("trend", lambda: trend_png(record))}

@@ -19,7 +19,11 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["element_index_image", "colour_rule_rgb", "field_image", "CMAP_NAME"]
+__all__ = ["element_index_image", "colour_rule_rgb", "field_image", "CMAP_NAME", "PNG_COMPRESS_LEVEL"]
+
+#: zlib level of the report's PNGs: 3 encodes the four figures in half the time of 6 (22 vs 44 ms, demo
+#: patient) for 3 % more bytes; the PDF holds the pixels re-compressed by reportlab, the same either way.
+PNG_COMPRESS_LEVEL = 3
 
 #: The colour map of every stress map (GUI and report).
 CMAP_NAME = "turbo"

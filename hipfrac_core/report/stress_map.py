@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from hipfrac_core.report.raster import colour_rule_rgb, field_image
+from hipfrac_core.report.raster import PNG_COMPRESS_LEVEL, colour_rule_rgb, field_image
 
 __all__ = ["StressMap", "render_stress_map", "DPI"]
 
@@ -74,7 +74,7 @@ class StressMap:
         from PIL import Image
 
         buf = io.BytesIO()
-        Image.fromarray(self.rgb).save(buf, format="PNG", compress_level=6)
+        Image.fromarray(self.rgb).save(buf, format="PNG", compress_level=PNG_COMPRESS_LEVEL)
         return buf.getvalue()
 
 
