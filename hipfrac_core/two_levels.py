@@ -265,11 +265,19 @@ class ForkedBody:
         except (OSError, pickle.PickleError, EOFError):  # the child is gone: rendered here
             out = None
         finally:
-            self.close()
+            # one rendering per child; it ends by itself now, and is reaped by close() (after the publishing,
+            # which its exit then overlaps)
+            self.report = False
+            if self._write is not None:
+                os.close(self._write)
+                self._write = None
         return out if isinstance(out, dict) else None
 
     def close(self) -> None:
-        """End the child (killed if it is still working on something no longer wanted) and reap it."""
+        """End the child (killed if it is still working on something no longer wanted) and reap it.
+
+        Safe to call more than once; the caller of a ``report=True`` child calls it when done.
+        """
         for fd in (self._write, self._read, self._spool):
             if fd is not None:
                 os.close(fd)

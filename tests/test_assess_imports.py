@@ -7,8 +7,9 @@ scipy.stats (skimage.feature.corner used to pull it in for the Harris
 corners), matplotlib (the point-in-polygon of the ROIs and the heat map's
 colour table) nor jsonschema's optional format-checker libraries (the
 report's schema is validated without format checks), nor requests and tqdm
-(pydicom's test-file downloader).  Those libraries still import afterwards
-for whoever needs them.
+(pydicom's test-file downloader), nor unittest (numpy.testing, which
+scipy's array-API layer touches and the CLI loads lazily).  Those libraries
+still import afterwards for whoever needs them.
 
 On Linux the body level and the report's rendering run in a forked child
 (:mod:`hipfrac_core.two_levels`): the process itself then loads neither
@@ -32,7 +33,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 #: Imported by nothing ``hipfrac assess`` (without --ensemble) runs.
 UNUSED = ("scipy.stats", "matplotlib", "skimage.feature.corner", "isoduration", "fqdn", "webcolors",
-          "rfc3339_validator", "uri_template", "rfc3987_syntax", "requests", "tqdm")
+          "rfc3339_validator", "uri_template", "rfc3987_syntax", "requests", "tqdm", "unittest")
 
 _PROGRAM = r"""
 import json, sys
@@ -46,6 +47,8 @@ code = main(["assess", "--hip", "assets/demo/hip.dcm", "--whole-body", "assets/d
              "--out", out, "--json"])
 loaded = sorted(sys.modules)
 import fqdn, isoduration, requests, tqdm  # the blocked plugins and downloaders import normally afterwards
+import numpy.testing
+numpy.testing.assert_equal(1, 1)  # and the lazy numpy.testing works
 print(json.dumps({"code": code, "loaded": loaded}))
 """
 

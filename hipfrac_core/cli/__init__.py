@@ -112,9 +112,50 @@ def _command_word(argv: list[str]) -> str:
     return next((a for a in argv if not a.startswith("-")), "")
 
 
+#: Subcommands that end their process as soon as they are done (:func:`_end_process`) when run as the program.
+ENDS_PROCESS = ("assess",)
+
+
+def _end_process(code: int) -> None:
+    """Run the exit handlers, flush stdout/stderr and end the process now, without the interpreter's teardown.
+
+    After ``hipfrac assess`` the interpreter would free about 1,000 modules,
+    the images and the FE model one object at a time: 0.12 s on 2 cores
+    that a user waits for and nothing needs (every file is published and
+    closed, every store connection closed by then).  The ``atexit``
+    handlers (logging's flush among them) still run.
+    """
+    import atexit
+    import os
+
+    try:
+        atexit._run_exitfuncs()
+    finally:
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except (OSError, ValueError):
+                pass
+        os._exit(code)
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Run ``hipfrac`` with ``argv`` (default ``sys.argv[1:]``); returns the exit code (see module doc)."""
+    """Run ``hipfrac`` with ``argv`` (default ``sys.argv[1:]``); returns the exit code (see module doc).
+
+    Without ``argv`` (the program itself: the console script, ``python -m
+    hipfrac_core.cli``) a subcommand of :data:`ENDS_PROCESS` ends the
+    process when it is done (:func:`_end_process`) instead of returning.
+    """
+    as_program = argv is None
     argv = sys.argv[1:] if argv is None else list(argv)
+    code = _run(argv)
+    if as_program and _command_word(argv) in ENDS_PROCESS:
+        _end_process(code)
+    return code
+
+
+def _run(argv: list[str]) -> int:
+    """:func:`main`'s work: parse ``argv``, run the subcommand, map errors to exit codes."""
     parser = build_parser(_command_word(argv))  # only the asked-for subcommand's parser is built
     try:
         args = parser.parse_args(argv)

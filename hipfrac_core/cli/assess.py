@@ -227,6 +227,7 @@ def _start_process() -> None:
     * pydicom without requests and tqdm, which its test-file downloader
       imports (0.05 s of CPU before any image is read); pydicom falls back to
       urllib for those downloads, and both import normally afterwards.
+    * numpy.testing and numpy.f2py loaded lazily (:func:`_lazy_numpy_submodules`).
     """
     import os
     import sys
@@ -246,6 +247,44 @@ def _start_process() -> None:
         for m in blocked:
             if m in sys.modules and sys.modules[m] is None:
                 del sys.modules[m]
+    _lazy_numpy_submodules()
+
+
+#: numpy's submodules that scipy's array-API layer touches (``hasattr`` on every name of numpy) but never uses.
+_LAZY_NUMPY = ("numpy.testing", "numpy.f2py")
+
+
+def _lazy_numpy_submodules() -> None:
+    """Make numpy.testing and numpy.f2py load on their first use (:class:`importlib.util.LazyLoader`).
+
+    scipy's ``array_api_compat`` clones numpy's namespace with ``hasattr``
+    on each of its names, which imports numpy.testing (with unittest) and
+    numpy.f2py: 0.04-0.07 s of CPU on every path that imports
+    scipy.sparse or scipy.ndimage, for modules nothing here uses.  A lazy
+    module is the standard library's: the same module, executed when an
+    attribute of it is first read.
+    """
+    import importlib.util
+    import sys
+
+    np = sys.modules.get("numpy")
+    if np is None:
+        return
+    for name in _LAZY_NUMPY:
+        if name in sys.modules:
+            continue
+        try:
+            spec = importlib.util.find_spec(name)
+        except (ImportError, ValueError):
+            continue
+        if spec is None or spec.loader is None:
+            continue
+        loader = importlib.util.LazyLoader(spec.loader)
+        spec.loader = loader
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[name] = module
+        setattr(np, name.rpartition(".")[2], module)  # as an import does (numpy's __getattr__ would import it)
+        loader.exec_module(module)
 
 
 def run(args) -> int:
