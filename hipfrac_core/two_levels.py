@@ -35,6 +35,7 @@ exactly as without the child.  Used by ``hipfrac assess`` / ``hipfrac demo``
 only (``os.fork`` of a process that may hold threads is not safe on macOS);
 elsewhere the levels run one after the other.
 """
+
 from __future__ import annotations
 
 import os
@@ -65,7 +66,7 @@ def _send(fd: int, data: bytes) -> None:
     """One message on pipe ``fd``: its length, then its bytes."""
     view = memoryview(_HEADER.pack(len(data)) + data)
     while view:
-        view = view[os.write(fd, view):]
+        view = view[os.write(fd, view) :]
 
 
 def _read_exactly(fd: int, n: int) -> bytes | None:

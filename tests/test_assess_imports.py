@@ -17,6 +17,7 @@ the fall's scipy.integrate/scipy.optimize nor reportlab and jsonschema.
 The child runs the same code as the serial path, so the serial path's
 modules (checked with the fork switched off) are the most it can load.
 """
+
 from __future__ import annotations
 
 import json
@@ -32,8 +33,20 @@ from hipfrac_core.two_levels import can_fork
 ROOT = Path(__file__).resolve().parents[1]
 
 #: Imported by nothing ``hipfrac assess`` (without --ensemble) runs.
-UNUSED = ("scipy.stats", "matplotlib", "skimage.feature.corner", "isoduration", "fqdn", "webcolors",
-          "rfc3339_validator", "uri_template", "rfc3987_syntax", "requests", "tqdm", "unittest")
+UNUSED = (
+    "scipy.stats",
+    "matplotlib",
+    "skimage.feature.corner",
+    "isoduration",
+    "fqdn",
+    "webcolors",
+    "rfc3339_validator",
+    "uri_template",
+    "rfc3987_syntax",
+    "requests",
+    "tqdm",
+    "unittest",
+)
 
 _PROGRAM = r"""
 import json, sys
@@ -61,8 +74,9 @@ def _assess(tmp_path, mode: str) -> list[str]:
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT), *filter(None, [env.get("PYTHONPATH")])])
     out = tmp_path / mode
-    p = subprocess.run([sys.executable, "-c", _PROGRAM, str(out), mode], capture_output=True, text=True,
-                       env=env, cwd=ROOT, timeout=600)
+    p = subprocess.run(
+        [sys.executable, "-c", _PROGRAM, str(out), mode], capture_output=True, text=True, env=env, cwd=ROOT, timeout=600
+    )
     assert p.returncode == 0, p.stderr
     d = json.loads(p.stdout.splitlines()[-1])
     assert d["code"] == 0

@@ -8,6 +8,7 @@ only the fall uses.  With ``report=True`` (``hipfrac assess``) the child also
 renders the report: the same bytes as rendered here, and a child that dies
 first leaves the rendering to this process.
 """
+
 from __future__ import annotations
 
 import json
@@ -34,8 +35,9 @@ ARRAYS = ("von_mises_pa", "von_mises_qp_pa", "youngs_modulus_pa", "yield_stress_
 
 
 def _same(a, b) -> None:
-    assert json.dumps(a.reproducible_dict(), sort_keys=True, default=str) == \
-        json.dumps(b.reproducible_dict(), sort_keys=True, default=str)
+    assert json.dumps(a.reproducible_dict(), sort_keys=True, default=str) == json.dumps(
+        b.reproducible_dict(), sort_keys=True, default=str
+    )
     assert a.fe.keys() == b.fe.keys()
     for name in a.fe:
         for k in ARRAYS:
@@ -118,8 +120,7 @@ print(json.dumps({"integrate_in_parent": in_parent, "same": same, "ok": bool(for
 def test_the_child_computes_the_body_level():
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT), *filter(None, [env.get("PYTHONPATH")])])
-    p = subprocess.run([sys.executable, "-c", _PROGRAM], capture_output=True, text=True, env=env, cwd=ROOT,
-                       timeout=600)
+    p = subprocess.run([sys.executable, "-c", _PROGRAM], capture_output=True, text=True, env=env, cwd=ROOT, timeout=600)
     assert p.returncode == 0, p.stderr
     d = json.loads(p.stdout.splitlines()[-1])
     assert d == {"integrate_in_parent": False, "same": True, "ok": True}

@@ -260,7 +260,8 @@ def _lazy_numpy_submodules() -> None:
     scipy's ``array_api_compat`` clones numpy's namespace with ``hasattr``
     on each of its names, which imports numpy.testing (with unittest) and
     numpy.f2py: 0.04-0.07 s of CPU on every path that imports
-    scipy.sparse or scipy.ndimage, for modules nothing here uses.  A lazy
+    scipy.sparse or scipy.ndimage, for modules nothing here uses (numpy.ma,
+    numpy.random and numpy.polynomial are used: those stay eager).  A lazy
     module is the standard library's: the same module, executed when an
     attribute of it is first read.
     """
