@@ -212,13 +212,91 @@ def assess_and_report(patient, *, options, corrections, out, include_identifiers
     return 0 if run else 1
 
 
+#: Imported by pydicom only to download its test files (pydicom.data), which ``hipfrac assess`` never does.
+_PYDICOM_DOWNLOADERS = ("requests", "tqdm")
+
+
+def _start_process() -> None:
+    """Set up this process for one case in two processes (:mod:`hipfrac_core.two_levels`), before numpy loads.
+
+    * One BLAS thread: the forked child computes beside this process on the
+      cores there are, and OpenBLAS's idle threads spin on them after each
+      call (about 0.3 s of CPU per run on 2 cores); a user's
+      ``OPENBLAS_NUM_THREADS`` is kept.  The results are the same bit for
+      bit (tests/test_two_levels.py compares the paths).
+    * pydicom without requests and tqdm, which its test-file downloader
+      imports (0.05 s of CPU before any image is read); pydicom falls back to
+      urllib for those downloads, and both import normally afterwards.
+    * numpy.testing and numpy.f2py loaded lazily (:func:`_lazy_numpy_submodules`).
+    """
+    import os
+    import sys
+
+    if "numpy" not in sys.modules:  # too late once numpy (and OpenBLAS) is loaded: a caller's process
+        os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    if "pydicom" in sys.modules:
+        return
+    blocked = [m for m in _PYDICOM_DOWNLOADERS if m not in sys.modules]
+    for m in blocked:
+        sys.modules[m] = None  # type: ignore[assignment]  # import of it raises ImportError
+    try:
+        import pydicom  # noqa: F401
+    except ImportError:
+        pass  # the loader says what is missing when a DICOM is read
+    finally:
+        for m in blocked:
+            if m in sys.modules and sys.modules[m] is None:
+                del sys.modules[m]
+    _lazy_numpy_submodules()
+
+
+#: numpy's submodules that scipy's array-API layer touches (``hasattr`` on every name of numpy) but never uses.
+_LAZY_NUMPY = ("numpy.testing", "numpy.f2py")
+
+
+def _lazy_numpy_submodules() -> None:
+    """Make numpy.testing and numpy.f2py load on their first use (:class:`importlib.util.LazyLoader`).
+
+    scipy's ``array_api_compat`` clones numpy's namespace with ``hasattr``
+    on each of its names, which imports numpy.testing (with unittest) and
+    numpy.f2py: 0.04-0.07 s of CPU on every path that imports
+    scipy.sparse or scipy.ndimage, for modules nothing here uses (numpy.ma,
+    numpy.random and numpy.polynomial are used: those stay eager).  A lazy
+    module is the standard library's: the same module, executed when an
+    attribute of it is first read.
+    """
+    import importlib.util
+    import sys
+
+    np = sys.modules.get("numpy")
+    if np is None:
+        return
+    for name in _LAZY_NUMPY:
+        if name in sys.modules:
+            continue
+        try:
+            spec = importlib.util.find_spec(name)
+        except (ImportError, ValueError):
+            continue
+        if spec is None or spec.loader is None:
+            continue
+        loader = importlib.util.LazyLoader(spec.loader)
+        spec.loader = loader
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[name] = module
+        setattr(np, name.rpartition(".")[2], module)  # as an import does (numpy's __getattr__ would import it)
+        loader.exec_module(module)
+
+
 def run(args) -> int:
-    from hipfrac_core.femur.geometry import Correction
+    _start_process()
     from hipfrac_core.patient import Patient
     from hipfrac_core.report import prepare_output_folder
 
-    corrections: tuple[Correction, ...] = ()
+    corrections: tuple = ()
     if args.head_circle:
+        from hipfrac_core.femur.geometry import Correction
+
         corrections = (Correction("head_circle", list(parse_head_circle(args.head_circle))),)
     patient = Patient(hip=args.hip, whole_body=args.whole_body, sex=args.sex, height_m=args.height,
                       mass_kg=args.weight, age_years=args.age, stt_m=stt_option_m(args.stt),
