@@ -5,6 +5,7 @@ seed gives the same numbers, and a prior that cannot be used, or an N that
 is not a number of falls, is refused with one line (exit 2) before anything
 is computed.
 """
+
 import copy
 import json
 
@@ -24,9 +25,27 @@ N = 16
 def _argv(out, *extra):
     d = demo_dir()
     p = json.loads((d / "patient.json").read_text())
-    return ["assess", "--hip", str(d / p["hip"]), "--whole-body", str(d / p["whole_body"]), "--sex", p["sex"],
-            "--height", str(p["height_m"]), "--weight", str(p["mass_kg"]), "--age", str(p["age_years"]),
-            "--neck-abmd", str(p["neck_abmd_g_cm2"]), "--out", str(out), "--json", *extra]
+    return [
+        "assess",
+        "--hip",
+        str(d / p["hip"]),
+        "--whole-body",
+        str(d / p["whole_body"]),
+        "--sex",
+        p["sex"],
+        "--height",
+        str(p["height_m"]),
+        "--weight",
+        str(p["mass_kg"]),
+        "--age",
+        str(p["age_years"]),
+        "--neck-abmd",
+        str(p["neck_abmd_g_cm2"]),
+        "--out",
+        str(out),
+        "--json",
+        *extra,
+    ]
 
 
 def _run(capsys, argv):
@@ -90,8 +109,10 @@ def test_no_ensemble_no_object_and_the_case_hash_of_before():
     prior = json.loads(DEFAULT_PRIOR_PATH.read_text())
     other = copy.deepcopy(prior)
     other["components"]["kappa"]["high_deg"] = 5.0
-    assert AssessOptions(ensemble_n=N, fall_prior=prior).model_options() != \
-        AssessOptions(ensemble_n=N, fall_prior=other).model_options()
+    assert (
+        AssessOptions(ensemble_n=N, fall_prior=prior).model_options()
+        != AssessOptions(ensemble_n=N, fall_prior=other).model_options()
+    )
 
 
 @pytest.mark.parametrize("load_model", ["uniform", "normal"])
@@ -101,8 +122,9 @@ def test_a_zero_spread_prior_reproduces_the_single_fall(load_model, tmp_path, ca
     prior["scale"] = 0.0
     f = tmp_path / "zero.json"
     f.write_text(json.dumps(prior))
-    rc, out, _ = _run(capsys, _argv(tmp_path / "out", "--ensemble", "8", "--fall-prior", str(f),
-                                    "--load-model", load_model))
+    rc, out, _ = _run(
+        capsys, _argv(tmp_path / "out", "--ensemble", "8", "--fall-prior", str(f), "--load-model", load_model)
+    )
     assert rc == 0
     e = out["ensemble"]
     assert e["fe"]["load_model"] == load_model and e["fe"]["element"] == "p1"
@@ -128,23 +150,37 @@ def _prior_file(tmp_path, change):
 BAD_PRIORS = {
     "missing": (lambda p: p / "nope.json", "does not exist"),
     "not json": (lambda p: (p / "x.json").write_text("{oops") and p / "x.json", "not JSON"),
-    "latin-1": (lambda p: (p / "l1.json").write_bytes('{"description": "Müller"}'.encode("latin-1")) and
-                p / "l1.json", "not UTF-8 text"),
+    "latin-1": (
+        lambda p: (p / "l1.json").write_bytes('{"description": "Müller"}'.encode("latin-1")) and p / "l1.json",
+        "not UTF-8 text",
+    ),
     "a list": (lambda p: (p / "list.json").write_text("[1, 2]") and p / "list.json", "not a hipfrac fall prior"),
-    "components not an object": (lambda p: _prior_file(p, lambda d: d.update(components=[1])),
-                                 "unknown fall-prior components"),
+    "components not an object": (
+        lambda p: _prior_file(p, lambda d: d.update(components=[1])),
+        "unknown fall-prior components",
+    ),
     "schema": (lambda p: _prior_file(p, lambda d: d.update(schema="other")), "version-1"),
     "component": (lambda p: _prior_file(p, lambda d: d["components"].update(wind={"enabled": True})), "wind"),
-    "negative": (lambda p: _prior_file(p, lambda d: d["components"]["stt_error"]["sd_m"].update(measured=-0.002)),
-                 "stt_error.sd_m.measured must be >= 0"),
-    "share": (lambda p: _prior_file(p, lambda d: d["components"]["torque_model"].update(p_stiffness=1.5)),
-              "p_stiffness is a share"),
-    "range": (lambda p: _prior_file(p, lambda d: d["components"]["kappa"].update(low_deg=20.0)),
-              "must not exceed high_deg"),
-    "missing key": (lambda p: _prior_file(p, lambda d: d["components"]["impact_angle"].pop("high_deg")),
-                    "missing key 'high_deg'"),
-    "enabled": (lambda p: _prior_file(p, lambda d: d["components"]["kappa"].update(enabled="yes")),
-                "kappa.enabled must be true or false"),
+    "negative": (
+        lambda p: _prior_file(p, lambda d: d["components"]["stt_error"]["sd_m"].update(measured=-0.002)),
+        "stt_error.sd_m.measured must be >= 0",
+    ),
+    "share": (
+        lambda p: _prior_file(p, lambda d: d["components"]["torque_model"].update(p_stiffness=1.5)),
+        "p_stiffness is a share",
+    ),
+    "range": (
+        lambda p: _prior_file(p, lambda d: d["components"]["kappa"].update(low_deg=20.0)),
+        "must not exceed high_deg",
+    ),
+    "missing key": (
+        lambda p: _prior_file(p, lambda d: d["components"]["impact_angle"].pop("high_deg")),
+        "missing key 'high_deg'",
+    ),
+    "enabled": (
+        lambda p: _prior_file(p, lambda d: d["components"]["kappa"].update(enabled="yes")),
+        "kappa.enabled must be true or false",
+    ),
 }
 
 
@@ -167,8 +203,15 @@ def test_a_bad_number_of_falls_is_refused(n, tmp_path, capsys):
     assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
 
 
-@pytest.mark.parametrize("extra", [["--seed", "1"], ["--sensitivity"],
-                                   ["--fall-prior", str(DEFAULT_PRIOR_PATH)], ["--ensemble", "8", "--seed", "-1"]])
+@pytest.mark.parametrize(
+    "extra",
+    [
+        ["--seed", "1"],
+        ["--sensitivity"],
+        ["--fall-prior", str(DEFAULT_PRIOR_PATH)],
+        ["--ensemble", "8", "--seed", "-1"],
+    ],
+)
 def test_ensemble_options_without_an_ensemble_or_out_of_range_are_refused(extra, tmp_path, capsys):
     rc, js, _ = _run(capsys, _argv(tmp_path / "out", *extra))
     assert rc == 2 and js["ok"] is False
@@ -193,7 +236,7 @@ def test_sensitivity_gives_sobol_indices_and_measurement_uncertainty(tmp_path, c
     for case, by_roi in mu["load_cases"].items():
         for roi, v in by_roi.items():
             assert v["p_fri_gt_1_pp"] >= 0 and set(v["components_pp"]) == set(mu["inputs"]), (case, roi)
-            assert v["p_fri_gt_1_pp"] ** 2 == pytest.approx(sum(c ** 2 for c in v["components_pp"].values()))
+            assert v["p_fri_gt_1_pp"] ** 2 == pytest.approx(sum(c**2 for c in v["components_pp"].values()))
     assert "common random numbers" in mu["method"] and mu["cost"]["assessments"] == sum(mu["draws"].values())
     # a denser femoral neck lowers the ensemble's median neck FRI
     ab = mu["factors"]["abmd"]
@@ -228,7 +271,11 @@ def test_run_femur_fe_passes_the_load_model_and_direction_through():
     f0, f20 = np.asarray(uni.loads.forces_n["trochanter"]), np.asarray(tilted.loads.forces_n["trochanter"])
     cos = float(f0 @ f20 / (np.linalg.norm(f0) * np.linalg.norm(f20)))
     assert cos == pytest.approx(np.cos(np.radians(20.0)), abs=1e-9)
-    for bad in (dict(load_model="curved"), dict(direction_angle_deg=95.0), dict(direction_angle_deg=float("nan")),
-                dict(load_model="normal", element="p2")):
+    for bad in (
+        dict(load_model="curved"),
+        dict(direction_angle_deg=95.0),
+        dict(direction_angle_deg=float("nan")),
+        dict(load_model="normal", element="p2"),
+    ):
         with pytest.raises(InputError):
             run_femur_fe(a.hip_image, a.geometry, impact_force_n=F, joint_force_n=J, **{**kw, **bad})
