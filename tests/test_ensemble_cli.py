@@ -218,7 +218,19 @@ def test_ensemble_options_without_an_ensemble_or_out_of_range_are_refused(extra,
     assert ("needs --ensemble" in js["error"]) or ("--seed" in js["error"] and "'-1'" in js["error"])
 
 
-def test_sensitivity_gives_sobol_indices_and_measurement_uncertainty(tmp_path, capsys):
+def test_sensitivity_gives_sobol_indices_and_measurement_uncertainty(tmp_path, capsys, monkeypatch):
+    import functools
+
+    import hipfrac_core.ensemble.case as case_mod
+
+    # The combined figure's Monte Carlo with a few draws per block instead of 16 + 8 (its default, which
+    # docs/model.md runs): 5 femur draws fit 3 slopes and an intercept with the undisturbed case, 4 body
+    # draws 2 slopes, each with residual degrees of freedom; what the CLI does with the result is the same.
+    monkeypatch.setattr(
+        case_mod,
+        "combined_measurement_uncertainty",
+        functools.partial(case_mod.combined_measurement_uncertainty, draws_femur=5, draws_body=4),
+    )
     rc, out, _ = _run(capsys, _argv(tmp_path / "out", "--ensemble", str(N), "--sensitivity"))
     assert rc == 0
     e = out["ensemble"]
@@ -238,6 +250,7 @@ def test_sensitivity_gives_sobol_indices_and_measurement_uncertainty(tmp_path, c
             assert v["p_fri_gt_1_pp"] >= 0 and set(v["components_pp"]) == set(mu["inputs"]), (case, roi)
             assert v["p_fri_gt_1_pp"] ** 2 == pytest.approx(sum(c**2 for c in v["components_pp"].values()))
     assert "common random numbers" in mu["method"] and mu["cost"]["assessments"] == sum(mu["draws"].values())
+    assert mu["draws"] == {"femur": 5, "body": 4}  # the draws asked for above reach the report
     # a denser femoral neck lowers the ensemble's median neck FRI
     ab = mu["factors"]["abmd"]
     assert ab["plus"]["subject_specific"]["neck"]["median_fri"] < ab["minus"]["subject_specific"]["neck"]["median_fri"]
