@@ -32,6 +32,7 @@ folder (``HIPFRAC_KEY_DIR``, set for the whole session so that the CLI and
 notebook subprocesses inherit it), and a ``HIPFRAC_KEY_FILE`` of the
 developer's environment is ignored.
 """
+
 from __future__ import annotations
 
 import inspect
@@ -80,12 +81,10 @@ SLOW_PARAMS: dict[tuple[str, str], str] = {
 SLOW_NODE_IDS: dict[str, str] = {
     # a whole demo assessment, then the background ensemble to its end (21.7 s thread, 19.3 s process)
     "tests/hipapp/test_hipapp_ensemble.py::test_background_ensemble_runs_after_the_change_not_inside_it": "slow",
-    "tests/hipapp/test_hipapp_ensemble.py::test_ensemble_summary_for_the_demo_and_after_a_head_circle_correction":
-        "slow",  # 5.6 s
+    "tests/hipapp/test_hipapp_ensemble.py::test_ensemble_summary_for_the_demo_and_after_a_head_circle_correction": "slow",  # 5.6 s
     # GUI exports filed as visits: two or more assessments and reports each (17.3 s, 16.0 s, 7.9 s, 7.8 s)
     "tests/hipapp/test_history.py::test_two_exports_make_a_history_and_the_second_report_has_the_trend": "slow",
-    "tests/hipapp/test_history.py::test_the_report_step_exports_into_the_record_and_the_patient_step_relists":
-        "slow",
+    "tests/hipapp/test_history.py::test_the_report_step_exports_into_the_record_and_the_patient_step_relists": "slow",
     "tests/hipapp/test_history.py::test_an_export_that_cannot_be_written_files_no_visit": "slow",
     "tests/hipapp/test_history.py::test_a_scan_without_a_patient_id_has_no_history": "slow",
     "tests/hipapp/test_hipapp_app.py::test_report_written_into_the_chosen_folder_only": "slow",  # 10.0 s
@@ -171,6 +170,7 @@ def xdist_group_of(rel: str) -> str | None:
         return XDIST_GROUPS[rel]
     return next((g for p, g in XDIST_GROUPS.items() if p.endswith("/") and rel.startswith(p)), None)
 
+
 # Longest first: the kinds of slow test in the order their modules start (a lower rank starts earlier).
 _START_ORDER = ("browser", "notebook", "dask", "postgres", "catalogue", "slow")
 
@@ -254,7 +254,8 @@ def browser():
 
     with sync_playwright() as p:
         b = p.chromium.launch(
-            executable_path=CHROMIUM, headless=True,
+            executable_path=CHROMIUM,
+            headless=True,
             args=["--no-sandbox", "--disable-background-networking", "--disable-gpu"],
         )
         yield b
