@@ -42,9 +42,19 @@ from pathlib import Path
 
 import pytest
 
+from hipfrac_core.report import _jsonschema
 from hipfrac_core.store.keys import KEY_DIR_ENV, KEY_FILE_ENV
 
 ROOT = Path(__file__).resolve().parents[1]
+
+# jsonschema as the CLI imports it (hipfrac_core.report._jsonschema: without its optional format-checker
+# plugins), before any test module imports it: rfc3987_syntax, one of those plugins, builds a Lark grammar on
+# import, which every pytest process paid (the controller, each xdist worker, the child runs of
+# tests/test_tiers.py).  nbmake, whose plugin imports nbformat and with it jsonschema when pytest starts, is
+# off for the same reason (``-p no:nbmake`` in pyproject.toml's addopts; ``pytest -p nbmake --nbmake
+# notebooks/`` turns it back on).  Together: 6.0-6.6 s -> 3.5-3.9 s of CPU for a pytest --collect-only of
+# three test files (2026-12-22, 2 cores at load 20-40, two runs each).
+_jsonschema()
 
 # --------------------------------------------------------------------------- by path (relative to the repository)
 SLOW_PATHS: dict[str, str] = {
