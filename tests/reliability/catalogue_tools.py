@@ -19,6 +19,7 @@ A plain module (imported by the tests, ``tests/reliability/conftest.py``
 holds the fixture): the fixtures are named ``cat_*`` so they cannot clash
 with the other reliability tests in this folder.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -59,22 +60,39 @@ class Run:
 
     def describe(self) -> str:
         tail = "\n".join(self.stderr_lines[-6:])
-        return (f"argv: {self.argv[2:]}\nexit {self.code} after {self.seconds:.2f} s ({self.cpu_seconds:.2f} s CPU), peak RSS "
-                f"{self.maxrss_bytes / 2**20:.0f} MB\n--- stdout (start) ---\n{self.stdout[:1500]}\n"
-                f"--- stderr (end) ---\n{tail}")
+        return (
+            f"argv: {self.argv[2:]}\nexit {self.code} after {self.seconds:.2f} s ({self.cpu_seconds:.2f} s CPU), peak RSS "
+            f"{self.maxrss_bytes / 2**20:.0f} MB\n--- stdout (start) ---\n{self.stdout[:1500]}\n"
+            f"--- stderr (end) ---\n{tail}"
+        )
 
 
 def _env(extra: dict | None) -> dict:
     env = dict(os.environ)
     # one BLAS thread per child: the machine has two cores shared with other work
-    env.update({"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
-                "MPLBACKEND": "Agg", "PYTHONWARNINGS": "ignore", "PYTHONDONTWRITEBYTECODE": "1"})
+    env.update(
+        {
+            "OMP_NUM_THREADS": "1",
+            "OPENBLAS_NUM_THREADS": "1",
+            "MKL_NUM_THREADS": "1",
+            "MPLBACKEND": "Agg",
+            "PYTHONWARNINGS": "ignore",
+            "PYTHONDONTWRITEBYTECODE": "1",
+        }
+    )
     env.update(extra or {})
     return env
 
 
-def run_hipfrac(args, *, cwd, python_code: str | None = None, env: dict | None = None, timeout: float = 120.0,
-                rlimit_as_bytes: int | None = None) -> Run:
+def run_hipfrac(
+    args,
+    *,
+    cwd,
+    python_code: str | None = None,
+    env: dict | None = None,
+    timeout: float = 120.0,
+    rlimit_as_bytes: int | None = None,
+) -> Run:
     """Run ``hipfrac ARGS`` (or ``python -c python_code ARGS``) as a child process in ``cwd``.
 
     stdout/stderr go to anonymous temporary files (not into ``cwd``, whose tree
@@ -91,8 +109,15 @@ def run_hipfrac(args, *, cwd, python_code: str | None = None, env: dict | None =
 
     with tempfile.TemporaryFile() as out, tempfile.TemporaryFile() as err:
         t0 = time.monotonic()
-        proc = subprocess.Popen(argv, cwd=str(cwd), stdin=subprocess.DEVNULL, stdout=out, stderr=err,
-                                env=_env(env), preexec_fn=limit if rlimit_as_bytes is not None else None)
+        proc = subprocess.Popen(
+            argv,
+            cwd=str(cwd),
+            stdin=subprocess.DEVNULL,
+            stdout=out,
+            stderr=err,
+            env=_env(env),
+            preexec_fn=limit if rlimit_as_bytes is not None else None,
+        )
         reaped = threading.Event()
 
         def kill():  # by its pid, and only while it has not been reaped
@@ -110,9 +135,15 @@ def run_hipfrac(args, *, cwd, python_code: str | None = None, env: dict | None =
         proc.returncode = os.waitstatus_to_exitcode(status)  # reaped here; keep Popen from waiting again
         out.seek(0)
         err.seek(0)
-        return Run(proc.returncode, out.read().decode("utf-8", "replace"), err.read().decode("utf-8", "replace"),
-                   seconds, int(usage.ru_maxrss) * 1024, argv,  # ru_maxrss is in kB on Linux
-                   float(usage.ru_utime + usage.ru_stime))
+        return Run(
+            proc.returncode,
+            out.read().decode("utf-8", "replace"),
+            err.read().decode("utf-8", "replace"),
+            seconds,
+            int(usage.ru_maxrss) * 1024,
+            argv,  # ru_maxrss is in kB on Linux
+            float(usage.ru_utime + usage.ru_stime),
+        )
 
 
 # --------------------------------------------------------------------------- folder snapshots
@@ -178,8 +209,12 @@ def write_zero_png(path, width: int, height: int) -> Path:
     parts.append(comp.flush())
     ihdr = struct.pack(">IIBBBBB", width, height, 8, 0, 0, 0, 0)
     path = Path(path)
-    path.write_bytes(b"\x89PNG\r\n\x1a\n" + _png_chunk(b"IHDR", ihdr) + _png_chunk(b"IDAT", b"".join(parts))
-                     + _png_chunk(b"IEND", b""))
+    path.write_bytes(
+        b"\x89PNG\r\n\x1a\n"
+        + _png_chunk(b"IHDR", ihdr)
+        + _png_chunk(b"IDAT", b"".join(parts))
+        + _png_chunk(b"IEND", b"")
+    )
     return path
 
 
@@ -209,8 +244,13 @@ def write_deflated_dicom(path, rows: int, cols: int, bits: int = 16, spacing_mm:
     body.is_little_endian, body.is_implicit_VR = True, False
     write_dataset(body, ds)
     nbytes = rows * cols * bits // 8
-    head = (body.getvalue() + struct.pack("<HH", 0x7FE0, 0x0010) + (b"OW" if bits == 16 else b"OB") + b"\0\0"
-            + struct.pack("<I", nbytes))
+    head = (
+        body.getvalue()
+        + struct.pack("<HH", 0x7FE0, 0x0010)
+        + (b"OW" if bits == 16 else b"OB")
+        + b"\0\0"
+        + struct.pack("<I", nbytes)
+    )
     comp = zlib.compressobj(9, zlib.DEFLATED, -zlib.MAX_WBITS)
     parts = [comp.compress(head)]
     block = b"\0" * (4 << 20)
@@ -247,8 +287,10 @@ def junk_dicom_tag(src: bytes, keyword: str, junk: str) -> bytes:
         buf = io.BytesIO()
         ds.save_as(buf)
         data = buf.getvalue()
+
         def pad(s):
-            return ((s + " " * (len(s) % 2)).encode("ascii"))
+            return (s + " " * (len(s) % 2)).encode("ascii")
+
         if data.count(pad(ph)) == 1:
             return data.replace(pad(ph), pad(junk))
     raise AssertionError(f"no unique placeholder for {keyword}")
@@ -278,8 +320,9 @@ class CatalogueInputs:
             from hipfrac_core.phantoms.io import write_dicom, write_png
 
             hip = make_hip_phantom(seed=2, side="left").image
-            return Path(write_dicom(hip, d / "hip.dcm") if key == "hip"
-                        else write_png(hip, d / "hip_plain.png", metadata=False))
+            return Path(
+                write_dicom(hip, d / "hip.dcm") if key == "hip" else write_png(hip, d / "hip_plain.png", metadata=False)
+            )
         if key == "wb":
             from hipfrac_core.phantoms.io import write_dicom
             from hipfrac_core.phantoms.whole_body import make_whole_body_phantom
