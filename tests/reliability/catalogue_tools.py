@@ -251,7 +251,10 @@ def write_deflated_dicom(path, rows: int, cols: int, bits: int = 16, spacing_mm:
         + b"\0\0"
         + struct.pack("<I", nbytes)
     )
-    comp = zlib.compressobj(9, zlib.DEFLATED, -zlib.MAX_WBITS)
+    # level 1, not 9: the same zeros in a 2 MB stream instead of 0.46 MB (both far below any file-size limit),
+    # deflated in a quarter of the CPU time and inflated by the command under test in half (the refusal
+    # happens while inflating, so what is checked is the same)
+    comp = zlib.compressobj(1, zlib.DEFLATED, -zlib.MAX_WBITS)
     parts = [comp.compress(head)]
     block = b"\0" * (4 << 20)
     left = nbytes
