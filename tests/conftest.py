@@ -101,7 +101,8 @@ SLOW_NODE_IDS: dict[str, str] = {
     "tests/store/test_assess_history.py::test_two_visits_make_a_history_under_a_keyed_hash": "slow",  # 7.3 s
     # one assessment and one qa add, filed under a --key-file (9.0 s)
     "tests/store/test_store_keys_cli.py::test_assess_history_and_qa_use_the_key_file_they_are_given": "slow",
-    # Sobol sensitivity ensembles: through the CLI (16.8 s), and with the case's FE options (6.4 s)
+    # Sobol sensitivity ensembles: through the CLI (16.8 s; 14.6 s of CPU at load 15 with 5 + 4 measurement draws,
+    # 2026-12-22), and with the case's FE options (6.4 s)
     "tests/test_ensemble_cli.py::test_sensitivity_gives_sobol_indices_and_measurement_uncertainty": "slow",
     "tests/ensemble/test_normal_ensemble.py::test_variants_and_sobol_run_with_the_case_fe_options": "slow",
     # starts a 2-worker LocalCluster through a helper (_queue(..., 2, ...)), which _starts_dask does not read
