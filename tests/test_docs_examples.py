@@ -26,6 +26,7 @@ Conventions (stated in docs/examples.md too):
 A documented example that needs a module or subcommand that does not exist
 fails (the whole tree is built; a skip here would hide a broken doc).
 """
+
 from __future__ import annotations
 
 import json
@@ -78,8 +79,10 @@ def doc_numbers(text: str) -> list[tuple[str, str, str, int]]:
     >>> [d[0] for d in doc_numbers("from -5<!--= lo --> to 0.37<!--= a -->-0.56<!--= b -->")]
     ['-5', '0.37', '0.56']
     """
-    return [(m.group("shown"), m.group("expr"), m.group("fmt") or "", text.count("\n", 0, m.start()) + 1)
-            for m in DOC_NUMBER.finditer(text)]
+    return [
+        (m.group("shown"), m.group("expr"), m.group("fmt") or "", text.count("\n", 0, m.start()) + 1)
+        for m in DOC_NUMBER.finditer(text)
+    ]
 
 
 def check_doc_numbers(page_name: str, text: str, ns: dict) -> int:
@@ -88,7 +91,8 @@ def check_doc_numbers(page_name: str, text: str, ns: dict) -> int:
     for shown, expr, fmt, line in found:
         value = format(eval(expr, ns), fmt)  # noqa: S307 -- the project's own docs
         assert value.replace("-", "\u2212") == shown.replace("-", "\u2212"), (
-            f"{page_name}:{line}: the text says {shown}, the code gives {value} ({expr}); update the text")
+            f"{page_name}:{line}: the text says {shown}, the code gives {value} ({expr}); update the text"
+        )
     return len(found)
 
 
@@ -158,16 +162,23 @@ def test_cli_examples_run(page, tmp_path, monkeypatch, capfd):
 
     lines = _cli_lines(page)
     registered = _registered_subcommands()
-    missing = sorted({a for cmd, _ in lines for a in shlex.split(cmd)[1:2]
-                      if not a.startswith("-") and a not in registered})
+    missing = sorted(
+        {a for cmd, _ in lines for a in shlex.split(cmd)[1:2] if not a.startswith("-") and a not in registered}
+    )
     assert not missing, f"{page.name} uses `hipfrac {missing[0]}`, which is not a registered subcommand"
     monkeypatch.delenv("BOKEH_RESOURCES", raising=False)  # offline: inline resources
     monkeypatch.chdir(tmp_path)
     for i, (cmd, line) in enumerate(lines):
         argv = shlex.split(cmd)
         if i == 0:  # the real console script, once per page
-            proc = subprocess.run(_hipfrac_exe() + argv[1:], cwd=tmp_path, capture_output=True,
-                                  text=True, timeout=600, env=dict(os.environ))
+            proc = subprocess.run(
+                _hipfrac_exe() + argv[1:],
+                cwd=tmp_path,
+                capture_output=True,
+                text=True,
+                timeout=600,
+                env=dict(os.environ),
+            )
             _check_output(page, line, cmd, argv, proc.returncode, proc.stdout, proc.stderr)
             continue
         capfd.readouterr()
