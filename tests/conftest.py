@@ -105,6 +105,9 @@ SLOW_NODE_IDS: dict[str, str] = {
     # 2026-12-22), and with the case's FE options (6.4 s)
     "tests/test_ensemble_cli.py::test_sensitivity_gives_sobol_indices_and_measurement_uncertainty": "slow",
     "tests/ensemble/test_normal_ensemble.py::test_variants_and_sobol_run_with_the_case_fe_options": "slow",
+    # the executed python blocks of a docs page: docs/model.md runs the benchmark and validation functions
+    # (79.8 s of CPU at load 25-34, 2026-12-22); until then marked "browser" by its parameter's name, page
+    "tests/test_docs_examples.py::test_python_examples_run": "slow",
     # starts a 2-worker LocalCluster through a helper (_queue(..., 2, ...)), which _starts_dask does not read
     "tests/qa/test_qa_cli.py::test_queue_a_manifest_on_two_dask_workers": "dask",
 }

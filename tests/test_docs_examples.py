@@ -115,14 +115,15 @@ def _python_blocks(page: Path) -> list[tuple[str, int]]:
     return [(b, ln) for lang, b, ln in code_blocks(page.read_text()) if lang == "python"]
 
 
-@pytest.mark.parametrize("page", [p for p in DOCS if _python_blocks(p)], ids=lambda p: p.name)
-def test_python_examples_run(page, tmp_path, monkeypatch):
-    blocks = _python_blocks(page)
+# "doc_page", not "page": a test asking for a fixture named page is a browser test (tests/conftest.py)
+@pytest.mark.parametrize("doc_page", [p for p in DOCS if _python_blocks(p)], ids=lambda p: p.name)
+def test_python_examples_run(doc_page, tmp_path, monkeypatch):
+    blocks = _python_blocks(doc_page)
     monkeypatch.chdir(tmp_path)
     ns: dict = {"__name__": "__docs__"}
     for body, line in blocks:
-        exec(compile(body, f"{page.name}:{line}", "exec"), ns)
-    check_doc_numbers(page.name, page.read_text(), ns)
+        exec(compile(body, f"{doc_page.name}:{line}", "exec"), ns)
+    check_doc_numbers(doc_page.name, doc_page.read_text(), ns)
 
 
 def test_an_executed_number_that_went_stale_fails():
@@ -155,17 +156,17 @@ def _check_output(page, line, cmd, argv, rc, out, err):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("page", CLI_PAGES, ids=lambda p: p.name)
-def test_cli_examples_run(page, tmp_path, monkeypatch, capfd):
+@pytest.mark.parametrize("doc_page", CLI_PAGES, ids=lambda p: p.name)
+def test_cli_examples_run(doc_page, tmp_path, monkeypatch, capfd):
     """A page's commands run in order in one folder (later ones use earlier outputs)."""
     from hipfrac_core.cli import main
 
-    lines = _cli_lines(page)
+    lines = _cli_lines(doc_page)
     registered = _registered_subcommands()
     missing = sorted(
         {a for cmd, _ in lines for a in shlex.split(cmd)[1:2] if not a.startswith("-") and a not in registered}
     )
-    assert not missing, f"{page.name} uses `hipfrac {missing[0]}`, which is not a registered subcommand"
+    assert not missing, f"{doc_page.name} uses `hipfrac {missing[0]}`, which is not a registered subcommand"
     monkeypatch.delenv("BOKEH_RESOURCES", raising=False)  # offline: inline resources
     monkeypatch.chdir(tmp_path)
     for i, (cmd, line) in enumerate(lines):
@@ -179,7 +180,7 @@ def test_cli_examples_run(page, tmp_path, monkeypatch, capfd):
                 timeout=600,
                 env=dict(os.environ),
             )
-            _check_output(page, line, cmd, argv, proc.returncode, proc.stdout, proc.stderr)
+            _check_output(doc_page, line, cmd, argv, proc.returncode, proc.stdout, proc.stderr)
             continue
         capfd.readouterr()
         try:
@@ -187,4 +188,4 @@ def test_cli_examples_run(page, tmp_path, monkeypatch, capfd):
         except SystemExit as e:  # --help / --version (a bad command line returns 2 instead)
             rc = e.code if isinstance(e.code, int) else 1
         out, err = capfd.readouterr()
-        _check_output(page, line, cmd, argv, rc, out, err)
+        _check_output(doc_page, line, cmd, argv, rc, out, err)
