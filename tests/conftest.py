@@ -32,6 +32,7 @@ folder (``HIPFRAC_KEY_DIR``, set for the whole session so that the CLI and
 notebook subprocesses inherit it), and a ``HIPFRAC_KEY_FILE`` of the
 developer's environment is ignored.
 """
+
 from __future__ import annotations
 
 import inspect
@@ -41,9 +42,19 @@ from pathlib import Path
 
 import pytest
 
+from hipfrac_core.report import _jsonschema
 from hipfrac_core.store.keys import KEY_DIR_ENV, KEY_FILE_ENV
 
 ROOT = Path(__file__).resolve().parents[1]
+
+# jsonschema as the CLI imports it (hipfrac_core.report._jsonschema: without its optional format-checker
+# plugins), before any test module imports it: rfc3987_syntax, one of those plugins, builds a Lark grammar on
+# import, which every pytest process paid (the controller, each xdist worker, the child runs of
+# tests/test_tiers.py).  nbmake, whose plugin imports nbformat and with it jsonschema when pytest starts, is
+# off for the same reason (``-p no:nbmake`` in pyproject.toml's addopts; ``pytest -p nbmake --nbmake
+# notebooks/`` turns it back on).  Together: 6.0-6.6 s -> 3.5-3.9 s of CPU for a pytest --collect-only of
+# three test files (2026-12-22, 2 cores at load 20-40, two runs each).
+_jsonschema()
 
 # --------------------------------------------------------------------------- by path (relative to the repository)
 SLOW_PATHS: dict[str, str] = {
@@ -80,21 +91,23 @@ SLOW_PARAMS: dict[tuple[str, str], str] = {
 SLOW_NODE_IDS: dict[str, str] = {
     # a whole demo assessment, then the background ensemble to its end (21.7 s thread, 19.3 s process)
     "tests/hipapp/test_hipapp_ensemble.py::test_background_ensemble_runs_after_the_change_not_inside_it": "slow",
-    "tests/hipapp/test_hipapp_ensemble.py::test_ensemble_summary_for_the_demo_and_after_a_head_circle_correction":
-        "slow",  # 5.6 s
+    "tests/hipapp/test_hipapp_ensemble.py::test_ensemble_summary_for_the_demo_and_after_a_head_circle_correction": "slow",  # 5.6 s
     # GUI exports filed as visits: two or more assessments and reports each (17.3 s, 16.0 s, 7.9 s, 7.8 s)
     "tests/hipapp/test_history.py::test_two_exports_make_a_history_and_the_second_report_has_the_trend": "slow",
-    "tests/hipapp/test_history.py::test_the_report_step_exports_into_the_record_and_the_patient_step_relists":
-        "slow",
+    "tests/hipapp/test_history.py::test_the_report_step_exports_into_the_record_and_the_patient_step_relists": "slow",
     "tests/hipapp/test_history.py::test_an_export_that_cannot_be_written_files_no_visit": "slow",
     "tests/hipapp/test_history.py::test_a_scan_without_a_patient_id_has_no_history": "slow",
     "tests/hipapp/test_hipapp_app.py::test_report_written_into_the_chosen_folder_only": "slow",  # 10.0 s
     "tests/store/test_assess_history.py::test_two_visits_make_a_history_under_a_keyed_hash": "slow",  # 7.3 s
     # one assessment and one qa add, filed under a --key-file (9.0 s)
     "tests/store/test_store_keys_cli.py::test_assess_history_and_qa_use_the_key_file_they_are_given": "slow",
-    # Sobol sensitivity ensembles: through the CLI (16.8 s), and with the case's FE options (6.4 s)
+    # Sobol sensitivity ensembles: through the CLI (16.8 s; 14.6 s of CPU at load 15 with 5 + 4 measurement draws,
+    # 2026-12-22), and with the case's FE options (6.4 s)
     "tests/test_ensemble_cli.py::test_sensitivity_gives_sobol_indices_and_measurement_uncertainty": "slow",
     "tests/ensemble/test_normal_ensemble.py::test_variants_and_sobol_run_with_the_case_fe_options": "slow",
+    # the executed python blocks of a docs page: docs/model.md runs the benchmark and validation functions
+    # (79.8 s of CPU at load 25-34, 2026-12-22); until then marked "browser" by its parameter's name, page
+    "tests/test_docs_examples.py::test_python_examples_run": "slow",
     # starts a 2-worker LocalCluster through a helper (_queue(..., 2, ...)), which _starts_dask does not read
     "tests/qa/test_qa_cli.py::test_queue_a_manifest_on_two_dask_workers": "dask",
 }
@@ -170,6 +183,7 @@ def xdist_group_of(rel: str) -> str | None:
     if rel in XDIST_GROUPS:
         return XDIST_GROUPS[rel]
     return next((g for p, g in XDIST_GROUPS.items() if p.endswith("/") and rel.startswith(p)), None)
+
 
 # Longest first: the kinds of slow test in the order their modules start (a lower rank starts earlier).
 _START_ORDER = ("browser", "notebook", "dask", "postgres", "catalogue", "slow")
@@ -254,7 +268,8 @@ def browser():
 
     with sync_playwright() as p:
         b = p.chromium.launch(
-            executable_path=CHROMIUM, headless=True,
+            executable_path=CHROMIUM,
+            headless=True,
             args=["--no-sandbox", "--disable-background-networking", "--disable-gpu"],
         )
         yield b

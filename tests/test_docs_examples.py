@@ -26,6 +26,7 @@ Conventions (stated in docs/examples.md too):
 A documented example that needs a module or subcommand that does not exist
 fails (the whole tree is built; a skip here would hide a broken doc).
 """
+
 from __future__ import annotations
 
 import json
@@ -78,8 +79,10 @@ def doc_numbers(text: str) -> list[tuple[str, str, str, int]]:
     >>> [d[0] for d in doc_numbers("from -5<!--= lo --> to 0.37<!--= a -->-0.56<!--= b -->")]
     ['-5', '0.37', '0.56']
     """
-    return [(m.group("shown"), m.group("expr"), m.group("fmt") or "", text.count("\n", 0, m.start()) + 1)
-            for m in DOC_NUMBER.finditer(text)]
+    return [
+        (m.group("shown"), m.group("expr"), m.group("fmt") or "", text.count("\n", 0, m.start()) + 1)
+        for m in DOC_NUMBER.finditer(text)
+    ]
 
 
 def check_doc_numbers(page_name: str, text: str, ns: dict) -> int:
@@ -88,7 +91,8 @@ def check_doc_numbers(page_name: str, text: str, ns: dict) -> int:
     for shown, expr, fmt, line in found:
         value = format(eval(expr, ns), fmt)  # noqa: S307 -- the project's own docs
         assert value.replace("-", "\u2212") == shown.replace("-", "\u2212"), (
-            f"{page_name}:{line}: the text says {shown}, the code gives {value} ({expr}); update the text")
+            f"{page_name}:{line}: the text says {shown}, the code gives {value} ({expr}); update the text"
+        )
     return len(found)
 
 
@@ -111,14 +115,15 @@ def _python_blocks(page: Path) -> list[tuple[str, int]]:
     return [(b, ln) for lang, b, ln in code_blocks(page.read_text()) if lang == "python"]
 
 
-@pytest.mark.parametrize("page", [p for p in DOCS if _python_blocks(p)], ids=lambda p: p.name)
-def test_python_examples_run(page, tmp_path, monkeypatch):
-    blocks = _python_blocks(page)
+# "doc_page", not "page": a test asking for a fixture named page is a browser test (tests/conftest.py)
+@pytest.mark.parametrize("doc_page", [p for p in DOCS if _python_blocks(p)], ids=lambda p: p.name)
+def test_python_examples_run(doc_page, tmp_path, monkeypatch):
+    blocks = _python_blocks(doc_page)
     monkeypatch.chdir(tmp_path)
     ns: dict = {"__name__": "__docs__"}
     for body, line in blocks:
-        exec(compile(body, f"{page.name}:{line}", "exec"), ns)
-    check_doc_numbers(page.name, page.read_text(), ns)
+        exec(compile(body, f"{doc_page.name}:{line}", "exec"), ns)
+    check_doc_numbers(doc_page.name, doc_page.read_text(), ns)
 
 
 def test_an_executed_number_that_went_stale_fails():
@@ -151,24 +156,31 @@ def _check_output(page, line, cmd, argv, rc, out, err):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("page", CLI_PAGES, ids=lambda p: p.name)
-def test_cli_examples_run(page, tmp_path, monkeypatch, capfd):
+@pytest.mark.parametrize("doc_page", CLI_PAGES, ids=lambda p: p.name)
+def test_cli_examples_run(doc_page, tmp_path, monkeypatch, capfd):
     """A page's commands run in order in one folder (later ones use earlier outputs)."""
     from hipfrac_core.cli import main
 
-    lines = _cli_lines(page)
+    lines = _cli_lines(doc_page)
     registered = _registered_subcommands()
-    missing = sorted({a for cmd, _ in lines for a in shlex.split(cmd)[1:2]
-                      if not a.startswith("-") and a not in registered})
-    assert not missing, f"{page.name} uses `hipfrac {missing[0]}`, which is not a registered subcommand"
+    missing = sorted(
+        {a for cmd, _ in lines for a in shlex.split(cmd)[1:2] if not a.startswith("-") and a not in registered}
+    )
+    assert not missing, f"{doc_page.name} uses `hipfrac {missing[0]}`, which is not a registered subcommand"
     monkeypatch.delenv("BOKEH_RESOURCES", raising=False)  # offline: inline resources
     monkeypatch.chdir(tmp_path)
     for i, (cmd, line) in enumerate(lines):
         argv = shlex.split(cmd)
         if i == 0:  # the real console script, once per page
-            proc = subprocess.run(_hipfrac_exe() + argv[1:], cwd=tmp_path, capture_output=True,
-                                  text=True, timeout=600, env=dict(os.environ))
-            _check_output(page, line, cmd, argv, proc.returncode, proc.stdout, proc.stderr)
+            proc = subprocess.run(
+                _hipfrac_exe() + argv[1:],
+                cwd=tmp_path,
+                capture_output=True,
+                text=True,
+                timeout=600,
+                env=dict(os.environ),
+            )
+            _check_output(doc_page, line, cmd, argv, proc.returncode, proc.stdout, proc.stderr)
             continue
         capfd.readouterr()
         try:
@@ -176,4 +188,4 @@ def test_cli_examples_run(page, tmp_path, monkeypatch, capfd):
         except SystemExit as e:  # --help / --version (a bad command line returns 2 instead)
             rc = e.code if isinstance(e.code, int) else 1
         out, err = capfd.readouterr()
-        _check_output(page, line, cmd, argv, rc, out, err)
+        _check_output(doc_page, line, cmd, argv, rc, out, err)
