@@ -6,17 +6,26 @@ then times, in a real browser:
 * first page load: navigation until the tabs are on screen (target < 5 s);
 * demo ready: until every step is computed (after the first paint);
 * head-circle drag -> updated FRIs on the page (contour tab; target median
-  <= 0.4 s, max <= 0.6 s on 2 cores) and the stress preview's data, over
-  several drags, each to a new position (segmentation and FE really re-run).
+  <= 0.4 s, max <= 0.6 s on 2 cores), over several drags, each to a new
+  position (segmentation and FE really re-run);
+* head-circle drag -> the stress preview beside the contour shows the new
+  result (issue 25: median and max <= 0.5 s): the time the preview's image
+  data in the page first differ from those shown before the drag (its
+  ColumnDataSource's ``change`` signal, checked against a checksum of the
+  image taken at the drag), and the next animation frame after it (drawn);
+* from the server's log (``HIPAPP_TIMING``): per drag, the recomputation
+  (segmentation + FE) and drag event -> preview data set on the server.
 
-Prints the median and max of each, measured in this run, and the load average.
+Prints the median and max of each, measured in this run, beside its target, and the load average.
 
-Prints a table.  Usage: ``.venv/bin/python benchmarks/bench_app_latency.py [--drags 5] [--url URL]``
+Usage: ``.venv/bin/python benchmarks/bench_app_latency.py [--drags 10] [--url URL]``
 """
+
 from __future__ import annotations
 
 import argparse
 import os
+import re
 import statistics
 import sys
 import tempfile
@@ -31,7 +40,7 @@ from test_hipapp_browser import _TO_SCREEN, fri_values, tab  # noqa: E402
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--drags", type=int, default=5)
+    ap.add_argument("--drags", type=int, default=10)
     ap.add_argument("--url", default=None, help="an already running hipapp (default: start one)")
     args = ap.parse_args(argv)
     from playwright.sync_api import sync_playwright
@@ -45,8 +54,11 @@ def main(argv=None):
     rows = []
     try:
         with sync_playwright() as p:
-            b = p.chromium.launch(executable_path=CHROMIUM, headless=True,
-                                  args=["--no-sandbox", "--disable-background-networking", "--disable-gpu"])
+            b = p.chromium.launch(
+                executable_path=CHROMIUM,
+                headless=True,
+                args=["--no-sandbox", "--disable-background-networking", "--disable-gpu"],
+            )
             for attempt in ("first session", "second session"):
                 pg = b.new_page(viewport={"width": 1400, "height": 1000})
                 t0 = time.perf_counter()
@@ -61,15 +73,15 @@ def main(argv=None):
                     pg.close()
             tab(pg, "2 Contour")
             pg.wait_for_selector(".hipapp-contour-fri >> text=neck")
-            fri_t, heat_t = [], []
+            fri_t, heat_t, drawn_t = [], [], []
+            missed = 0
             for k in range(args.drags):
                 hx, hy = (float(pg.locator(f"{c} input").first.input_value()) for c in (".hipapp-hx", ".hipapp-hy"))
+                # the handle drawn where the numbers say (its update follows the preview's): a drag starts on it
+                pg.wait_for_function(_HANDLE_AT, arg=[hx, hy], timeout=30_000)
                 fri0 = fri_values(pg, ".hipapp-contour-fri")
                 sx, sy, _ = pg.evaluate(_TO_SCREEN, ["hip-contour", hx, hy])
-                pg.evaluate("""() => { window.__heat_changed = null;
-                    const m = Bokeh.documents.map(d => d.get_model_by_name('contour-heatmap')).find(x => x);
-                    const img = m.renderers.find(r => r.data_source && r.data_source.data.image);
-                    img.data_source.change.connect(() => { window.__heat_changed = performance.now(); }); }""")
+                pg.evaluate(_WATCH_PREVIEW)
                 # a new head-circle position every time (never a cached step): +6, -7, +8, ... screen px
                 d = (6 + k) * (1 if k % 2 == 0 else -1)
                 pg.mouse.move(sx, sy)
@@ -81,23 +93,87 @@ def main(argv=None):
                 pg.mouse.up()
                 while fri_values(pg, ".hipapp-contour-fri") == fri0 and time.perf_counter() - t0 < 30:
                     time.sleep(0.01)
+                if fri_values(pg, ".hipapp-contour-fri") == fri0:
+                    missed += 1  # the app never saw this drag (the mouse missed the handle): not a latency
+                    pg.evaluate("() => window.__preview_stop()")
+                    continue
                 fri_t.append(time.perf_counter() - t0)
-                pg.wait_for_function("() => window.__heat_changed !== null", timeout=30_000)
-                heat_t.append((pg.evaluate("() => window.__heat_changed") - t0_js) / 1e3)
+                pg.wait_for_function("() => window.__preview_drawn !== null", timeout=30_000)
+                changed, drawn = pg.evaluate("() => [window.__preview_changed, window.__preview_drawn]")
+                heat_t.append((changed - t0_js) / 1e3)
+                drawn_t.append((drawn - t0_js) / 1e3)
                 time.sleep(0.3)
+            if missed:
+                print(f"{missed} of {args.drags} drags were not taken by the app (none of their times is counted)")
             rows.append(("drag -> FRIs updated", fri_t, "median <= 0.4 s, max <= 0.6 s"))
-            rows.append(("drag -> heatmap data updated", heat_t, "< 1 s"))
+            rows.append(("drag -> stress preview data in page", heat_t, "median and max <= 0.5 s"))
+            rows.append(("drag -> stress preview drawn", drawn_t, "median and max <= 0.5 s"))
             b.close()
     finally:
         if server is not None:
             log = server.output()
+            with open(server.log.name) as f:
+                rows.extend(_server_rows(f.read(), args.drags))
             server.stop()
             if os.environ.get("BENCH_VERBOSE"):
                 print("\n".join(l for l in log.splitlines() if l.startswith("hipapp timing"))[-3000:])
     print(f"load average (1, 5, 15 min): {' '.join(f'{v:.2f}' for v in os.getloadavg())}; {os.cpu_count()} CPUs")
-    print(f"{'measurement':34s} {'n':>3s} {'median s':>9s} {'max s':>7s}  target")
+    print(f"{'measurement':40s} {'n':>3s} {'median s':>9s} {'max s':>7s}  target")
     for name, vals, target in rows:
-        print(f"{name:34s} {len(vals):3d} {statistics.median(vals):9.3f} {max(vals):7.3f}  {target}")
+        if vals:
+            print(f"{name:40s} {len(vals):3d} {statistics.median(vals):9.3f} {max(vals):7.3f}  {target}")
+
+
+#: JS: is the head-centre handle drawn at (x, y) (data px, within 0.02 px)?
+_HANDLE_AT = """([x, y]) => {
+  const m = Bokeh.documents.map(d => d.get_model_by_name('hip-contour')).find(v => v);
+  const r = m && m.renderers.find(r => r.data_source && r.data_source.data.role);
+  if (!r) return false;
+  const d = r.data_source.data;
+  return Math.abs(d.x[0] - x) < 0.02 && Math.abs(d.y[0] - y) < 0.02;
+}"""
+
+#: JS: watch the contour step's stress preview; record when its image data first differ from those shown now
+#: (a new array with another checksum; seen by the source's change signal or a 2 ms poll), and the next
+#: animation frame after that (the browser has drawn it).
+_WATCH_PREVIEW = """() => {
+  const m = Bokeh.documents.map(d => d.get_model_by_name('contour-heatmap')).find(x => x);
+  const src = m.renderers.find(r => r.data_source && r.data_source.data.image).data_source;
+  const sig = (a) => { let s = 0, n = 0;
+    for (let i = 0; i < a.length; i++) { if (a[i] === a[i]) { s += a[i]; n++; } } return `${a.length}:${n}:${s}`; };
+  const shown = src.data.image[0], before = sig(shown);
+  window.__preview_changed = null; window.__preview_drawn = null;
+  if (window.__preview_stop) window.__preview_stop();
+  const check = () => {
+    const now = src.data.image[0];  // a new result is a new array (identity first: cheap every 2 ms)
+    if (window.__preview_changed !== null || now === shown || sig(now) === before) return;
+    window.__preview_changed = performance.now();
+    window.__preview_stop();
+    requestAnimationFrame(() => { window.__preview_drawn = performance.now(); });
+  };
+  src.change.connect(check);
+  const timer = setInterval(check, 2);
+  window.__preview_stop = () => { clearInterval(timer); src.change.disconnect(check); };
+}"""
+
+
+def _server_rows(log: str, drags: int) -> list[tuple[str, list[float], str]]:
+    """Per-drag server times from the log (``HIPAPP_TIMING``): recomputation, drag event -> preview data set.
+
+    Only the last ``drags`` drags (the page's own loading comes before them).
+    """
+    applied = [float(v) for v in re.findall(r"drag applied in ([0-9.]+) s", log)][-drags:]
+    events = [float(v) for v in re.findall(r"drag event \([^)]*\) at ([0-9.]+)", log)]
+    sent = [float(v) for v in re.findall(r"stress preview data set in [0-9.]+ s at ([0-9.]+)", log)]
+    to_preview = []
+    for t in sent:
+        before = [e for e in events if e <= t]
+        if before:
+            to_preview.append(t - before[-1])
+    return [
+        ("server: drag applied (segment + FE)", applied, "-"),
+        ("server: drag event -> preview data set", to_preview[-drags:], "-"),
+    ]
 
 
 if __name__ == "__main__":

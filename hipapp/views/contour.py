@@ -26,7 +26,8 @@ from ..state import AppState, HipfracError, internal_error, plain_words, refusal
 from ._common import drawn_lines, fmt, later, message_pane, table_html
 from .handles import DragHandles
 from .landmark_labels import PlacedLabel, place_labels
-from .stress import CASE_SHORT, heatmap_overlay
+from .stress import CASE_SHORT
+from .stress_preview import StressPreview
 
 __all__ = ["ContourView", "image_element", "circle_path"]
 
@@ -137,12 +138,12 @@ class ContourView(pn.viewable.Viewer):
         self.summary = pn.pane.HTML(sizing_mode="stretch_width", css_classes=["hipapp-contour-summary"])
         self.corrections = pn.pane.HTML(sizing_mode="stretch_width", css_classes=["hipapp-corrections"])
         self.fri = pn.pane.HTML(sizing_mode="stretch_width", css_classes=["hipapp-contour-fri"])
-        # A small stress preview next to the contour: see the field follow the drag.
-        self._fe_pipe = hv.streams.Pipe(data=None)
+        # A small stress preview next to the contour: see the field follow the drag.  A Bokeh figure built
+        # once whose data a new FE result replaces (see hipapp.views.stress_preview: a HoloViews re-draw
+        # cost 0.2-0.5 s per drag).
+        self.preview = StressPreview(frame_width=300, name=HEATMAP_PREVIEW)
         self._shown_fe = None
-        self.heatmap = pn.pane.HoloViews(
-            hv.DynamicMap(lambda data: heatmap_overlay(data, frame_width=300, name=HEATMAP_PREVIEW, edges=False, annotate=False), streams=[self._fe_pipe]),
-            linked_axes=False, css_classes=["hipapp-contour-heatmap"])
+        self.heatmap = pn.pane.Bokeh(self.preview.figure, css_classes=["hipapp-contour-heatmap"])
         # whole-body landmarks
         self.landmark_labels = hv.DynamicMap(self._landmark_labels, streams=[self.landmark_handles.pipe])
         self._landmark_names: list[str] = []
@@ -470,7 +471,9 @@ class ContourView(pn.viewable.Viewer):
         else:
             self.fri.object = "<b>FRI</b>: " + html.escape(s.message("stress") or "-")
         # the plots after the text: served, they follow in the next tick, so the
-        # numbers reach the page first (a session writes its changes per callback)
+        # numbers reach the page first (a session writes its changes per callback); the stress preview
+        # first of them (a few ms), so that it follows the FRIs at once, before the contour's layers
+        later(self, "_preview_scheduled", self._update_preview)
         later(self, "_plots_scheduled", self._update_plots)
 
     def _show_panes(self):
@@ -490,7 +493,8 @@ class ContourView(pn.viewable.Viewer):
         self.needs.visible = not hip
 
     def _update_plots(self):
-        """Send each plot layer whose data changed (overlay, handles, images, landmarks), then the stress preview."""
+        """Send each plot layer whose data changed (overlay, handles, images, landmarks); the stress preview goes
+        before them (:meth:`_refresh`)."""
         s = self.state
         hc = s.current_head_circle()
         key = (id(s.geometry), hc)
@@ -515,13 +519,22 @@ class ContourView(pn.viewable.Viewer):
         if lm != self._shown_lm:
             self._shown_lm = lm
             self.landmark_handles.send(lm)
-        later(self, "_preview_scheduled", self._update_preview)
 
     def _update_preview(self):
+        """Send the stress preview's data if the FE result changed (while the step is shown: shown again,
+        :meth:`_refresh` sends the result then)."""
         fe = self.state.fe_result
-        if fe is not self._shown_fe:
-            self._shown_fe = fe
-            self._fe_pipe.send(fe)
+        if fe is self._shown_fe or not self.active:
+            return
+        t0 = time.perf_counter()
+        self._shown_fe = fe
+        self.preview.show(fe)
+        if os.environ.get("HIPAPP_TIMING"):
+            print(
+                f"hipapp timing: stress preview data set in {time.perf_counter() - t0:.3f} s at {time.time():.3f}",
+                file=sys.stderr,
+                flush=True,
+            )
 
     def __panel__(self):
         side = pn.Column(

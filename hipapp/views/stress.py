@@ -1,5 +1,6 @@
 """Step 5, Stress: von Mises heatmap on the FE mesh, ROI outlines, FRI table; below, the fall ensemble
 (:mod:`hipapp.views.ensemble`)."""
+
 from __future__ import annotations
 
 import html
@@ -16,19 +17,33 @@ from ..state import AppState, HipfracError, plain_words, refusal_text
 from ._common import drawn_lines, fmt, later, message_pane, table_html
 from .ensemble import EnsembleView
 
-__all__ = ["StressView", "heatmap_overlay", "heatmap_element", "color_limits", "load_symbols", "mesh_edges_element", "element_von_mises_pa"]
+__all__ = [
+    "StressView",
+    "heatmap_overlay",
+    "heatmap_element",
+    "field_grid",
+    "frame_ranges",
+    "color_limits",
+    "load_symbols",
+    "mesh_edges_element",
+    "element_von_mises_pa",
+]
 
 HEATMAP_NAME = "stress-heatmap"
 #: Frame height / width of the stress maps (a proximal femur with its load arrows is about this shape).
 FRAME_ASPECT = 1.1
-_CASE_WORDS = {"subject-specific": "the fall model's impact and joint forces (Fig. 5.6a)",
-               "fixed-head": "the fall model's impact force, femoral head fixed (Fig. 5.6b)"}
+_CASE_WORDS = {
+    "subject-specific": "the fall model's impact and joint forces (Fig. 5.6a)",
+    "fixed-head": "the fall model's impact force, femoral head fixed (Fig. 5.6b)",
+}
 CASE_SHORT = {"subject-specific": "fall model loads", "fixed-head": "head fixed"}
 _ELEMENT_WORDS = {"p1": "3-node triangles", "p2": "6-node triangles"}
 VM = "von_Mises_MPa"
 #: The caption of the colour rule (:func:`hipfrac_core.femur.heatmap.color_limits`, the PDF's rule too).
-COLOR_RULE = ("colour scale: 0 to the 99th percentile of the element von Mises stress ({p99:.1f} MPa); "
-              "higher values show in the top colour. The maximum, {vmax:.1f} MPa, is marked ▲ max.")
+COLOR_RULE = (
+    "colour scale: 0 to the 99th percentile of the element von Mises stress ({p99:.1f} MPa); "
+    "higher values show in the top colour. The maximum, {vmax:.1f} MPa, is marked ▲ max."
+)
 
 
 def element_von_mises_pa(fe):
@@ -36,28 +51,62 @@ def element_von_mises_pa(fe):
     return np.asarray(fe.von_mises_pa, float)
 
 
-def heatmap_element(fe, *, step_mm=None):
-    """hv.Image of per-element von Mises stress (MPa) sampled on a grid over the mesh (mm, y down).
+def field_grid(fe, *, step_mm=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per-element von Mises stress (MPa) sampled on a grid over the mesh: ``(xs, ys, field)`` (mm, y down).
 
-    Each grid point takes the value of the triangle containing it (NaN
-    outside the mesh), so the picture is the FE field itself; sampling is
-    much faster to draw than thousands of Bokeh patches.
+    Grid point ``(ys[i], xs[j])`` takes the value of the triangle containing it (NaN outside the mesh),
+    found by the report's direct rasteriser (:func:`hipfrac_core.report.raster.element_index_image`,
+    grid points at pixel centres), so the picture is the FE field itself, in a few ms (a matplotlib
+    trifinder took about 0.1 s).  ``step_mm`` defaults to the mesh's pixel spacing, kept within
+    0.2-0.5 mm.  ``field`` is float32 (rows = ``ys``), what the browser colour-maps.
     """
-    import matplotlib.tri as mtri
+    from hipfrac_core.report.raster import element_index_image
 
     mesh = fe.mesh
     nodes_mm = np.asarray(mesh.nodes_m, float) * 1e3
-    tris = np.asarray(mesh.triangles, int)[:, :3]  # corner nodes
-    vm_mpa = element_von_mises_pa(fe) * 1e-6
-    finder = mtri.Triangulation(nodes_mm[:, 0], nodes_mm[:, 1], tris).get_trifinder()
+    tris = np.asarray(mesh.triangles, int)[:, :3]  # corner nodes (P2: the element's value is its mean)
+    vm_mpa = (element_von_mises_pa(fe) * 1e-6).astype(np.float32)
     step = float(step_mm or max(0.2, min(0.5, float(mesh.spacing_mm))))
     (x0, y0), (x1, y1) = nodes_mm.min(axis=0), nodes_mm.max(axis=0)
-    xs = np.arange(x0, x1 + step, step)
-    ys = np.arange(y0, y1 + step, step)
-    X, Y = np.meshgrid(xs, ys)
-    idx = finder(X, Y)
-    field = np.where(idx >= 0, vm_mpa[np.clip(idx, 0, None)], np.nan)
+    xs = x0 + step * np.arange(int(np.floor((x1 - x0) / step)) + 2)
+    ys = y0 + step * np.arange(int(np.floor((y1 - y0) / step)) + 2)
+    # pixel (r, c) has its centre (c + 0.5, r + 0.5) at the grid point (xs[c], ys[r])
+    idx = element_index_image((nodes_mm - (x0, y0)) / step + 0.5, tris, (len(ys), len(xs)))
+    field = np.where(idx >= 0, vm_mpa[np.clip(idx, 0, None)], np.float32(np.nan))
+    return xs, ys, field
+
+
+def heatmap_element(fe, *, step_mm=None):
+    """hv.Image of per-element von Mises stress (MPa) sampled on a grid over the mesh (mm, y down).
+
+    The grid of :func:`field_grid`: each grid point takes the value of the
+    triangle containing it (NaN outside the mesh), so the picture is the FE
+    field itself; sampling is much faster to draw than thousands of Bokeh patches.
+    """
+    xs, ys, field = field_grid(fe, step_mm=step_mm)
     return hv.Image((xs, ys, field), kdims=["x", "y"], vdims=[hv.Dimension(VM, label="von Mises", unit="MPa")])
+
+
+def frame_ranges(
+    xs: tuple[float, float], ys: tuple[float, float], *, pad: float = 0.0
+) -> tuple[tuple[float, float], tuple[float, float]]:
+    """Axis ranges (mm) of a stress map showing ``xs`` x ``ys`` padded by ``pad`` in a frame of :data:`FRAME_ASPECT`.
+
+    The padding gives the load arrows room (a quarter of it above, half below, where the shaft's support
+    label sits; y points down); the ranges then grow about their centre so that a millimetre is square
+    in the fixed frame (Bokeh keeps the first figure's size, so the frame never changes).
+    """
+    if not all(np.isfinite(v) for v in (*xs, *ys)) or xs[1] <= xs[0] or ys[1] <= ys[0]:
+        xs, ys = (0.0, 1.0), (0.0, 1.0)
+    xs, ys = (xs[0] - pad, xs[1] + pad), (ys[0] - pad / 4, ys[1] + pad / 2)
+    w, h = xs[1] - xs[0], ys[1] - ys[0]
+    if h / w < FRAME_ASPECT:
+        c, h = 0.5 * (ys[0] + ys[1]), w * FRAME_ASPECT
+        ys = (c - h / 2, c + h / 2)
+    else:
+        c, w = 0.5 * (xs[0] + xs[1]), h / FRAME_ASPECT
+        xs = (c - w / 2, c + w / 2)
+    return (float(xs[0]), float(xs[1])), (float(ys[0]), float(ys[1]))
 
 
 def mesh_edges_element(fe):
@@ -70,8 +119,12 @@ def mesh_edges_element(fe):
     return hv.Path([seg], kdims=["x", "y"])
 
 
-ROI_WORDS = {"neck": "neck", "intertrochanter": "intertrochanteric", "subtrochanter": "subtrochanteric",
-             "whole": "whole"}
+ROI_WORDS = {
+    "neck": "neck",
+    "intertrochanter": "intertrochanteric",
+    "subtrochanter": "subtrochanteric",
+    "whole": "whole",
+}
 
 
 def heatmap_overlay(fe, *, frame_width=460, name=HEATMAP_NAME, edges=True, annotate=True):
@@ -81,15 +134,20 @@ def heatmap_overlay(fe, *, frame_width=460, name=HEATMAP_NAME, edges=True, annot
     An empty frame for None.
     """
     show_edges = edges
-    title = "von Mises stress" if fe is None else (
-        f"von Mises stress, {CASE_SHORT.get(fe.case, fe.case)}, {_ELEMENT_WORDS.get(fe.element, fe.element)}")
+    title = (
+        "von Mises stress"
+        if fe is None
+        else (f"von Mises stress, {CASE_SHORT.get(fe.case, fe.case)}, {_ELEMENT_WORDS.get(fe.element, fe.element)}")
+    )
     empty_path = hv.Path([], kdims=["x", "y"])  # no line rather than an empty one (see drawn_lines)
     labels = {"x": [], "y": [], "text": []}
     load_labels = {"x": [], "y": [], "text": []}
     arrows, supports, max_pt = [], [], {"x": [], "y": []}
     clim = (0.0, 1.0)
     if fe is None:  # nothing to show yet: an empty frame
-        img = hv.Image(np.full((2, 2), np.nan), kdims=["x", "y"], vdims=[hv.Dimension(VM, label="von Mises", unit="MPa")])
+        img = hv.Image(
+            np.full((2, 2), np.nan), kdims=["x", "y"], vdims=[hv.Dimension(VM, label="von Mises", unit="MPa")]
+        )
         edges = outlines = empty_path
     else:
         img = heatmap_element(fe)
@@ -100,8 +158,11 @@ def heatmap_overlay(fe, *, frame_width=460, name=HEATMAP_NAME, edges=True, annot
         rois = {k: np.asarray(v, float) * 1e3 for k, v in (fe.mesh.roi_polygons_m or {}).items()}
         # the impact arrow comes in laterally: the intertrochanteric name moves a little medially (towards
         # the neck), clear of the arrow's head
-        medial = (np.sign(rois["neck"].mean(axis=0)[0] - rois["whole"].mean(axis=0)[0])
-                  if "neck" in rois and "whole" in rois else 0.0)
+        medial = (
+            np.sign(rois["neck"].mean(axis=0)[0] - rois["whole"].mean(axis=0)[0])
+            if "neck" in rois and "whole" in rois
+            else 0.0
+        )
         for roi, p in rois.items():
             polys += [p, p[:1], [[np.nan, np.nan]]]
             if annotate and roi in ROI_WORDS and roi != "whole":
@@ -127,26 +188,28 @@ def heatmap_overlay(fe, *, frame_width=460, name=HEATMAP_NAME, edges=True, annot
                 max_pt = {"x": [float(mm[0])], "y": [float(mm[1])]}
     # Explicit limits and frame size (data_aspect + framewise mis-sets image ranges on update).
     xs, ys = img.range("x"), img.range("y")
-    if not all(np.isfinite(v) for v in (*xs, *ys)) or xs[1] <= xs[0] or ys[1] <= ys[0]:
-        xs, ys = (0.0, 1.0), (0.0, 1.0)
-    pad = 0.3 * max(xs[1] - xs[0], ys[1] - ys[0]) if annotate and fe is not None else 0.0  # room for the arrows
-    # y is inverted: ys[1] is the bottom, where the shaft's support label sits below the distal cut
-    xs, ys = (xs[0] - pad, xs[1] + pad), (ys[0] - pad / 4, ys[1] + pad / 2)
-    # A fixed frame (Bokeh keeps the first figure's size when a DynamicMap sends a new frame size, and
-    # would cut the picture); the ranges grow about their centre so that a millimetre is square.
+    ok = all(np.isfinite(v) for v in (*xs, *ys)) and xs[1] > xs[0] and ys[1] > ys[0]
+    pad = 0.3 * max(xs[1] - xs[0], ys[1] - ys[0]) if annotate and fe is not None and ok else 0.0  # the arrows
+    xs, ys = frame_ranges(xs, ys, pad=pad)
     frame_height = int(round(frame_width * FRAME_ASPECT))
-    w, h = xs[1] - xs[0], ys[1] - ys[0]
-    if h / w < FRAME_ASPECT:
-        c, h = 0.5 * (ys[0] + ys[1]), w * FRAME_ASPECT
-        ys = (c - h / 2, c + h / 2)
-    else:
-        c, w = 0.5 * (xs[0] + xs[1]), h / FRAME_ASPECT
-        xs = (c - w / 2, c + w / 2)
     layers = [
-        img.opts(cmap="turbo", colorbar=True, invert_yaxis=True, frame_width=frame_width, frame_height=frame_height,
-                 xlim=xs, ylim=ys, clim=clim, tools=["hover"], xlabel="x (mm)", ylabel="y (mm)",
-                 clabel="von Mises (MPa)", clipping_colors={"NaN": (0, 0, 0, 0)}, framewise=True,
-                 hooks=[_name_hook(name)]),
+        img.opts(
+            cmap="turbo",
+            colorbar=True,
+            invert_yaxis=True,
+            frame_width=frame_width,
+            frame_height=frame_height,
+            xlim=xs,
+            ylim=ys,
+            clim=clim,
+            tools=["hover"],
+            xlabel="x (mm)",
+            ylabel="y (mm)",
+            clabel="von Mises (MPa)",
+            clipping_colors={"NaN": (0, 0, 0, 0)},
+            framewise=True,
+            hooks=[_name_hook(name)],
+        ),
         edges.opts(color="white", line_width=0.3, alpha=0.35),
         outlines.opts(color="black", line_width=1.5),
     ]
@@ -154,9 +217,15 @@ def heatmap_overlay(fe, *, frame_width=460, name=HEATMAP_NAME, edges=True, annot
     leader: list = []
     if annotate and fe is not None and max_pt["x"]:
         mm_per_px = (xs[1] - xs[0]) / frame_width
-        spot = max_label_spot(fe, (max_pt["x"][0], max_pt["y"][0]), xlim=xs, ylim=ys, mm_per_px=mm_per_px,
-                              avoid=_label_boxes(labels, 10, mm_per_px) + _label_boxes(load_labels, 9, mm_per_px),
-                              segments=arrows)
+        spot = max_label_spot(
+            fe,
+            (max_pt["x"][0], max_pt["y"][0]),
+            xlim=xs,
+            ylim=ys,
+            mm_per_px=mm_per_px,
+            avoid=_label_boxes(labels, 10, mm_per_px) + _label_boxes(load_labels, 9, mm_per_px),
+            segments=arrows,
+        )
         max_label = {"x": [spot[0]], "y": [spot[1]], "text": ["max"]}
         if np.hypot(spot[0] - max_pt["x"][0], spot[1] - max_pt["y"][0]) > 1e-9:
             leader = [np.array([[max_pt["x"][0], max_pt["y"][0]], spot], float)]
@@ -164,23 +233,41 @@ def heatmap_overlay(fe, *, frame_width=460, name=HEATMAP_NAME, edges=True, annot
         layers += [
             # dark words on a light box: a region's name may reach past the bone onto the white background
             hv.Labels(labels, kdims=["x", "y"], vdims=["text"]).opts(
-                text_color="black", text_font_size="10pt", text_font_style="bold", background_fill_color="white",
-                background_fill_alpha=0.75, border_radius=3),
+                text_color="black",
+                text_font_size="10pt",
+                text_font_style="bold",
+                background_fill_color="white",
+                background_fill_alpha=0.75,
+                border_radius=3,
+            ),
             hv.Path(drawn_lines(arrows), kdims=["x", "y"]).opts(color="black", line_width=3),
-            hv.Points({"x": [a[1][0] for a in arrows], "y": [a[1][1] for a in arrows],
-                       "angle": [_arrow_angle(a) for a in arrows]}, kdims=["x", "y"], vdims=["angle"]).opts(
-                marker="triangle", angle="angle", size=16, color="black"),
-            hv.Path(drawn_lines(supports), kdims=["x", "y"]).opts(color="#444", line_width=6,
-                                                                           line_dash="dotted"),
+            hv.Points(
+                {
+                    "x": [a[1][0] for a in arrows],
+                    "y": [a[1][1] for a in arrows],
+                    "angle": [_arrow_angle(a) for a in arrows],
+                },
+                kdims=["x", "y"],
+                vdims=["angle"],
+            ).opts(marker="triangle", angle="angle", size=16, color="black"),
+            hv.Path(drawn_lines(supports), kdims=["x", "y"]).opts(color="#444", line_width=6, line_dash="dotted"),
             hv.Labels(load_labels, kdims=["x", "y"], vdims=["text"]).opts(
-                text_color="black", text_font_size="9pt", text_align="center", yoffset=-4),
-            hv.Points(max_pt, kdims=["x", "y"]).opts(marker="inverted_triangle", size=14, color="white",
-                                                     line_color="black"),
+                text_color="black", text_font_size="9pt", text_align="center", yoffset=-4
+            ),
+            hv.Points(max_pt, kdims=["x", "y"]).opts(
+                marker="inverted_triangle", size=14, color="white", line_color="black"
+            ),
             # the maximum's word off the bone (where it hides no stress), with a line to its marker
             hv.Path(drawn_lines(leader), kdims=["x", "y"]).opts(color="black", line_width=1),
             hv.Labels(max_label, kdims=["x", "y"], vdims=["text"]).opts(
-                text_color="black", text_font_size="9pt", text_align="center", text_baseline="middle",
-                background_fill_color="white", background_fill_alpha=0.85, border_radius=3),
+                text_color="black",
+                text_font_size="9pt",
+                text_align="center",
+                text_baseline="middle",
+                background_fill_color="white",
+                background_fill_alpha=0.85,
+                border_radius=3,
+            ),
         ]
     return hv.Overlay(layers).opts(title=title, show_legend=False)
 
@@ -214,8 +301,9 @@ def max_label_spot(fe, point, *, xlim, ylim, mm_per_px, avoid=(), segments=()) -
     finder = Triangulation(xy[:, 0], xy[:, 1], fe.mesh.triangles).get_trifinder()
     w, h = MAX_LABEL_PX[0] * mm_per_px, MAX_LABEL_PX[1] * mm_per_px
     gx, gy = np.meshgrid(np.linspace(-w / 2, w / 2, 7), np.linspace(-h / 2, h / 2, 4))
-    seg_pts = [np.asarray(s[0], float) + np.linspace(0, 1, 25)[:, None] * (np.asarray(s[1], float) - s[0])
-               for s in segments]
+    seg_pts = [
+        np.asarray(s[0], float) + np.linspace(0, 1, 25)[:, None] * (np.asarray(s[1], float) - s[0]) for s in segments
+    ]
     px, py = float(point[0]), float(point[1])
     for r_px in (12, 18, 26, 34, 44, 56):
         r = r_px * mm_per_px
@@ -245,18 +333,26 @@ class StressView(pn.viewable.Viewer):
     """Heatmap + ROI outlines + FRI table; load case and element order switches."""
 
     state = param.ClassSelector(class_=AppState)
-    active = param.Boolean(default=True, doc="True while the step is shown (the App sets it): the map is drawn only then.")
+    active = param.Boolean(
+        default=True, doc="True while the step is shown (the App sets it): the map is drawn only then."
+    )
 
     def __init__(self, **params):
         super().__init__(**params)
         s = self.state
         self.param.watch(lambda e: self._refresh() if e.new else None, ["active"])
         self.case = pn.widgets.RadioButtonGroup.from_param(
-            s.param.fe_case, name="Load case", css_classes=["hipapp-case"],
-            options={"Fall model (Fig. 5.6a)": "subject-specific", "Head fixed (Fig. 5.6b)": "fixed-head"})
+            s.param.fe_case,
+            name="Load case",
+            css_classes=["hipapp-case"],
+            options={"Fall model (Fig. 5.6a)": "subject-specific", "Head fixed (Fig. 5.6b)": "fixed-head"},
+        )
         self.element = pn.widgets.RadioButtonGroup.from_param(
-            s.param.element, name="Element order", css_classes=["hipapp-element"],
-            options={"3-node triangles (thesis)": "p1", "6-node triangles": "p2"})
+            s.param.element,
+            name="Element order",
+            css_classes=["hipapp-element"],
+            options={"3-node triangles (thesis)": "p1", "6-node triangles": "p2"},
+        )
         self.status = message_pane(None)
         # A DynamicMap updates the Bokeh plot in place (re-creating it costs ~1 s).
         # Pipe: re-drawn only when the FE result changed.
@@ -267,13 +363,19 @@ class StressView(pn.viewable.Viewer):
         # stretched its frame past the pane and cut the axis off)
         self.plot = pn.pane.HoloViews(self.dmap, css_classes=["hipapp-heatmap"], linked_axes=False)
         self.table = pn.pane.HTML(css_classes=["hipapp-fri-table"], sizing_mode="stretch_width")
-        self.caption = pn.pane.HTML("", css_classes=["hipapp-heatmap-caption"], width=560,
-                                    styles={"font-size": "0.85em"})
+        self.caption = pn.pane.HTML(
+            "", css_classes=["hipapp-heatmap-caption"], width=560, styles={"font-size": "0.85em"}
+        )
         self.conditions = pn.pane.HTML("", css_classes=["hipapp-fall-conditions"], sizing_mode="stretch_width")
         self.ensemble = EnsembleView(state=s)
         # no FRI yet: the map and its caption are hidden (never rebuilt), a sentence says what is needed
-        self.needs = pn.pane.HTML("", visible=False, css_classes=["hipapp-stress-needs"], sizing_mode="stretch_width",
-                                  styles={"font-size": "1.1em"})
+        self.needs = pn.pane.HTML(
+            "",
+            visible=False,
+            css_classes=["hipapp-stress-needs"],
+            sizing_mode="stretch_width",
+            styles={"font-size": "1.1em"},
+        )
         s.param.watch(lambda *e: self._refresh(), ["revision"])
         self._refresh()
 
@@ -297,30 +399,42 @@ class StressView(pn.viewable.Viewer):
         _, p99, vmax = color_limits(element_von_mises_pa(fe) * 1e-6)
         self.caption.object = html.escape(
             "Black arrows: the loads (magnitudes in N) on the surfaces they act on; dotted grey: fixed surfaces. "
-            + COLOR_RULE.format(p99=p99, vmax=vmax)[0].upper() + COLOR_RULE.format(p99=p99, vmax=vmax)[1:])
+            + COLOR_RULE.format(p99=p99, vmax=vmax)[0].upper()
+            + COLOR_RULE.format(p99=p99, vmax=vmax)[1:]
+        )
         rows = [[html.escape(k), f'<span class="fri-{k}">{float(v):.4f}</span>'] for k, v in fe.fri.items()]
         facts = [
             ["Load case", html.escape(_CASE_WORDS.get(fe.case, fe.case))],
             ["Impact force", fmt(fe.impact_force_n, 5, "N")],
-            ["Joint force", "none: the femoral head is fixed" if fe.joint_force_n is None
-             else fmt(fe.joint_force_n, 5, "N")],
+            [
+                "Joint force",
+                "none: the femoral head is fixed" if fe.joint_force_n is None else fmt(fe.joint_force_n, 5, "N"),
+            ],
             ["Max von Mises", fmt(fe.max_von_mises_pa * 1e-6, 4, "MPa")],
             ["Mesh", f"{fe.n_nodes} nodes, {fe.n_elements} triangles"],
             ["Thickness", fmt(fe.thickness_m * 1e3, 3, "mm")],
             ["Bone density", html.escape(plain_words(str(fe.calibration.description)))],
         ]
         if int(fe.clipped_elements):
-            facts.append(["Low-density elements", f"{int(fe.clipped_elements)} elements below the lowest bone "
-                          "density the material law takes were raised to it"])
+            facts.append(
+                [
+                    "Low-density elements",
+                    f"{int(fe.clipped_elements)} elements below the lowest bone "
+                    "density the material law takes were raised to it",
+                ]
+            )
         self.table.object = (
-            "<b>Fracture Risk Index per ROI (Eq. 5.10)</b>" + table_html(rows, header=["ROI", "FRI"])
+            "<b>Fracture Risk Index per ROI (Eq. 5.10)</b>"
+            + table_html(rows, header=["ROI", "FRI"])
             + "<p>FRI above 1 means the stress exceeds the yield stress on average over the region.</p>"
             + table_html(facts)
         )
 
     def _update_map(self):
+        # drawn only while the step is shown (a drag on the Contour step must not wait for this map): shown
+        # again, _refresh draws the current result
         fe = self.state.fe_result
-        if fe is not self._shown:
+        if fe is not self._shown and self.active:
             self._shown = fe
             self._pipe.send(fe)
 
@@ -329,9 +443,14 @@ class StressView(pn.viewable.Viewer):
 
     def __panel__(self):
         controls = pn.Row(pn.Column("Load case", self.case), pn.Column("Element order", self.element))
-        return pn.Column(controls, self.status, self.needs,
-                         pn.Row(pn.Column(self.plot, self.caption), pn.Column(self.table, self.conditions)),
-                         self.ensemble, sizing_mode="stretch_width")
+        return pn.Column(
+            controls,
+            self.status,
+            self.needs,
+            pn.Row(pn.Column(self.plot, self.caption), pn.Column(self.table, self.conditions)),
+            self.ensemble,
+            sizing_mode="stretch_width",
+        )
 
 
 def conditions_html(state) -> str:
@@ -340,9 +459,11 @@ def conditions_html(state) -> str:
         standard, rows = state.fall_conditions()
     except HipfracError as exc:  # options the core refuses: the Fall step says which
         return f"<p>{html.escape(refusal_text(exc))}</p>"
-    return (f"<b>{html.escape(FALL_CONDITIONS_TITLE)}</b>"
-            f'<p class="hipapp-fall-standard">{html.escape(fall_heading(standard))}.</p>'
-            + table_html([[html.escape(k), html.escape(v)] for k, v in rows]))
+    return (
+        f"<b>{html.escape(FALL_CONDITIONS_TITLE)}</b>"
+        f'<p class="hipapp-fall-standard">{html.escape(fall_heading(standard))}.</p>'
+        + table_html([[html.escape(k), html.escape(v)] for k, v in rows])
+    )
 
 
 def _name_hook(name):
