@@ -143,7 +143,7 @@ class ContourView(pn.viewable.Viewer):
         # cost 0.2-0.5 s per drag).
         self.preview = StressPreview(frame_width=300, name=HEATMAP_PREVIEW)
         self._shown_fe = None
-        self.heatmap = pn.pane.Bokeh(self.preview.figure, css_classes=["hipapp-contour-heatmap"])
+        self.heatmap = pn.pane.Bokeh(self.preview.figure, sizing_mode="fixed", css_classes=["hipapp-contour-heatmap"])
         # whole-body landmarks
         self.landmark_labels = hv.DynamicMap(self._landmark_labels, streams=[self.landmark_handles.pipe])
         self._landmark_names: list[str] = []

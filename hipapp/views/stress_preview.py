@@ -112,20 +112,34 @@ class StressPreview:
             title=first["title"],
             frame_width=frame_width,
             frame_height=int(round(frame_width * FRAME_ASPECT)),
+            width=None,  # the frame sizes the figure (a fixed one, as HoloViews draws the Stress step's map)
+            height=None,
+            sizing_mode="fixed",
+            min_border_left=10,
             x_range=self.x_range,
             y_range=self.y_range,
-            tools="pan,wheel_zoom,reset,save",
+            tools="pan,box_zoom,wheel_zoom,save,reset",
             x_axis_label="x (mm)",
             y_axis_label="y (mm)",
             match_aspect=False,
-            toolbar_location="above",
+            toolbar_location="right",
         )
         img = fig.image(image="image", x="x", y="y", dw="dw", dh="dh", source=self.image, color_mapper=self.mapper)
         fig.multi_line(xs="xs", ys="ys", source=self.outlines, line_color="black", line_width=1.5)
         fig.add_tools(
             HoverTool(renderers=[img], tooltips=[("x, y", "$x{0.0}, $y{0.0} mm"), ("von Mises", "@image{0.00} MPa")])
         )
-        fig.add_layout(ColorBar(color_mapper=self.mapper, title="von Mises (MPa)", width=10), "right")
+        fig.add_layout(
+            ColorBar(
+                color_mapper=self.mapper,
+                title="von Mises (MPa)",
+                bar_line_color="black",
+                label_standoff=8,
+                title_standoff=2,
+                major_label_text_font_size="11px",
+            ),
+            "right",
+        )
         fig.grid.visible = False
         self.figure = fig
         self.shown: dict[str, Any] = first
