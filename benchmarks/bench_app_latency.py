@@ -14,7 +14,11 @@ then times, in a real browser:
   ColumnDataSource's ``change`` signal, checked against a checksum of the
   image taken at the drag), and the next animation frame after it (drawn);
 * from the server's log (``HIPAPP_TIMING``): per drag, the recomputation
-  (segmentation + FE) and drag event -> preview data set on the server.
+  (segmentation + FE) and drag event -> preview data set on the server;
+* in this process, on the same FE results: the preview's server work per
+  new result (up to its serialised websocket message) as it was (a
+  HoloViews re-draw) and as it is (a data update), their ratio and the
+  message sizes (``--paths``).
 
 Prints the median and max of each, measured in this run, beside its target, and the load average.
 
@@ -42,6 +46,12 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--drags", type=int, default=10)
     ap.add_argument("--url", default=None, help="an already running hipapp (default: start one)")
+    ap.add_argument(
+        "--paths",
+        type=int,
+        default=10,
+        help="FE results for the in-process comparison of the preview's server work, before and now (0: none)",
+    )
     args = ap.parse_args(argv)
     from playwright.sync_api import sync_playwright
 
@@ -117,11 +127,113 @@ def main(argv=None):
             server.stop()
             if os.environ.get("BENCH_VERBOSE"):
                 print("\n".join(l for l in log.splitlines() if l.startswith("hipapp timing"))[-3000:])
+    if args.paths:
+        load0 = os.getloadavg()[0]
+        paths, sizes = _preview_paths(args.paths)
+        rows.extend(paths)
     print(f"load average (1, 5, 15 min): {' '.join(f'{v:.2f}' for v in os.getloadavg())}; {os.cpu_count()} CPUs")
-    print(f"{'measurement':40s} {'n':>3s} {'median s':>9s} {'max s':>7s}  target")
+    print(f"{'measurement':44s} {'n':>3s} {'median s':>9s} {'max s':>7s}  target")
     for name, vals, target in rows:
         if vals:
-            print(f"{name:40s} {len(vals):3d} {statistics.median(vals):9.3f} {max(vals):7.3f}  {target}")
+            print(f"{name:44s} {len(vals):3d} {statistics.median(vals):9.3f} {max(vals):7.3f}  {target}")
+    if args.paths:
+        (_, old, _), (_, new, _) = paths
+        print(
+            f"preview update on the server, HoloViews re-draw / data update (same FE results, same run, load "
+            f"{load0:.1f} at its start): {statistics.median(old) / statistics.median(new):.1f}x; message "
+            f"{statistics.median(sizes[0]) / 1e3:.0f} kB -> {statistics.median(sizes[1]) / 1e3:.0f} kB"
+        )
+
+
+def _preview_paths(n: int) -> tuple[list[tuple[str, list[float], str]], tuple[list[int], list[int]]]:
+    """The preview's server work per new FE result, in this process: the former HoloViews re-draw against the
+    data update (:class:`hipapp.views.stress_preview.StressPreview`), timed up to its websocket message
+    (serialised), on the same ``n`` FE results of ``n`` head circles of the demo.
+
+    Both previews are in one Bokeh document with the whole App (Contour step shown), as a session has them:
+    a HoloViews re-draw's cost grows with the document (Bokeh re-walks its models when new ones arrive).
+    The former preview is re-built as it was: ``heatmap_overlay(..., edges=False, annotate=False)`` in a
+    DynamicMap, its image sampled with a matplotlib trifinder (:func:`_former_heatmap_element`).
+    """
+    import asyncio
+
+    async def run():
+        import holoviews as hv
+        import panel as pn
+        from bokeh.document import Document
+        from bokeh.protocol import Protocol
+
+        import hipapp.views.stress as stress
+        from hipapp.app import App
+        from hipapp.state import AppState
+        from hipapp.views.stress_preview import StressPreview
+
+        app = App(state=AppState(include_ensemble=False), demo=False)
+        app.load_demo_now()
+        s = app.state
+        x, y, r = s.current_head_circle()
+        fes = []
+        for k in range(n + 1):
+            s.set_head_circle(x + 0.5 * (k + 1) * (-1) ** k, y, r)
+            fes.append(s.fe_result)
+        pipe = hv.streams.Pipe(data=fes[0])
+        former = stress.heatmap_element
+        stress.heatmap_element = _former_heatmap_element
+        old = pn.pane.HoloViews(
+            hv.DynamicMap(
+                lambda data: stress.heatmap_overlay(data, frame_width=300, name="old", edges=False, annotate=False),
+                streams=[pipe],
+            ),
+            linked_axes=False,
+        )
+        new = StressPreview(name="new")
+        new.show(fes[0])
+        doc = Document()
+        app.tabs.active = 1
+        for pane in (pn.panel(app), old, pn.pane.Bokeh(new.figure)):
+            doc.add_root(pane.get_root(doc))
+        events = []
+        doc.on_change(events.append)
+        times, sizes = ([], []), ([], [])
+        try:
+            for fe in fes[1:]:
+                for i, update in enumerate((lambda: pipe.send(fe), lambda: new.show(fe))):
+                    events.clear()
+                    t0 = time.perf_counter()
+                    update()
+                    msg = Protocol().create("PATCH-DOC", list(events))
+                    times[i].append(time.perf_counter() - t0)
+                    sizes[i].append(len(msg.content) + sum(memoryview(b.data).nbytes for b in msg.buffers or []))
+        finally:
+            stress.heatmap_element = former
+        return times, sizes
+
+    (old, new), sizes = asyncio.run(run())
+    return [
+        ("server: preview, HoloViews re-draw (before)", old, "-"),
+        ("server: preview, data update (now)", new, "-"),
+    ], sizes
+
+
+def _former_heatmap_element(fe, *, step_mm=None):
+    """The preview's image as it was sampled before (a matplotlib trifinder on a float64 grid), for comparison."""
+    import holoviews as hv
+    import matplotlib.tri as mtri
+    import numpy as np
+
+    from hipapp.views.stress import VM, element_von_mises_pa
+
+    mesh = fe.mesh
+    nodes_mm = np.asarray(mesh.nodes_m, float) * 1e3
+    tris = np.asarray(mesh.triangles, int)[:, :3]
+    vm_mpa = element_von_mises_pa(fe) * 1e-6
+    finder = mtri.Triangulation(nodes_mm[:, 0], nodes_mm[:, 1], tris).get_trifinder()
+    step = float(step_mm or max(0.2, min(0.5, float(mesh.spacing_mm))))
+    (x0, y0), (x1, y1) = nodes_mm.min(axis=0), nodes_mm.max(axis=0)
+    xs, ys = np.arange(x0, x1 + step, step), np.arange(y0, y1 + step, step)
+    idx = finder(*np.meshgrid(xs, ys))
+    field = np.where(idx >= 0, vm_mpa[np.clip(idx, 0, None)], np.nan)
+    return hv.Image((xs, ys, field), kdims=["x", "y"], vdims=[hv.Dimension(VM, label="von Mises", unit="MPa")])
 
 
 #: JS: is the head-centre handle drawn at (x, y) (data px, within 0.02 px)?
