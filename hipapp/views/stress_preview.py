@@ -3,13 +3,15 @@
 After a drag of the head circle the preview must follow the new FRIs at
 once (issue 25: within 0.5 s of the drag).  Re-drawing it through
 HoloViews (a DynamicMap of an image, outlines and a colour bar) cost
-0.2-0.5 s of server time per drag on 2 cores, and it waited behind the
-contour's own layers.  Here the figure is built once and a new FE result
+0.1-0.5 s of server time per drag on a loaded 2-core machine (Bokeh
+re-walks the session's whole document when new models arrive), and it
+waited behind the contour's own layers.  Here the figure is built once and a new FE result
 only replaces its data: the element field sampled on a grid by the
 report's direct rasteriser (:func:`hipapp.views.stress.field_grid`),
 sent as one float32 image that the browser colour-maps, the ROI outlines,
 the colour scale's top, the axis ranges and the title -- a few ms of
-Python and about 200 kB over the websocket.
+Python and about 210 kB over the websocket, where the re-draw sent 415 kB
+(``benchmarks/bench_app_latency.py`` compares both in one run).
 
 The colours follow the one rule of the stress maps
 (:func:`hipfrac_core.femur.heatmap.color_limits`): ``turbo`` from 0 to the
