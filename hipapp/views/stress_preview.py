@@ -114,9 +114,10 @@ class StressPreview:
             title=first["title"],
             frame_width=frame_width,
             frame_height=int(round(frame_width * FRAME_ASPECT)),
-            width=None,  # the frame sizes the figure (a fixed one, as HoloViews draws the Stress step's map)
+            # the frame sizes the figure, as HoloViews draws the Stress step's map (no sizing mode: "fixed"
+            # wants a width and a height, and Bokeh warns of it on every document)
+            width=None,
             height=None,
-            sizing_mode="fixed",
             min_border_left=10,
             x_range=self.x_range,
             y_range=self.y_range,
