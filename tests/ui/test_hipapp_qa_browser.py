@@ -103,11 +103,19 @@ def drag_head_centre(page, dx_px=14, dy_px=10, timeout=60.0, hold_s=0.0):
     sx, sy, px_per_unit = page.evaluate(_TO_SCREEN, ["hip-contour", hx, hy])
     mouse_drag(page, sx, sy, dx_px, dy_px, hold_s=hold_s)
     deadline = time.time() + timeout
+    want = (hx + dx_px / px_per_unit, hy + dy_px / px_per_unit)
+
+    def arrived(v) -> bool:
+        return abs(v[0] - want[0]) <= 1.5 and abs(v[1] - want[1]) <= 1.5
+
+    # The three boxes change one by one, and on a busy server two reads 0.3 s apart can agree before the
+    # last has changed: wait for the drag's end position first, then for the boxes to hold still; if it
+    # never arrives, the assertions below say how far it got.
     shown = head_inputs(page)
-    while abs(shown[0] - hx) < 0.5 and abs(shown[1] - hy) < 0.5 and time.time() < deadline:
+    while not arrived(shown) and time.time() < deadline:
         time.sleep(0.2)
         shown = head_inputs(page)
-    while time.time() < deadline:  # the three boxes change one by one: read until they hold still
+    while time.time() < deadline:
         time.sleep(0.3)
         again, shown = shown, head_inputs(page)
         if again == shown:
