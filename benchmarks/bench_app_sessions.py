@@ -109,6 +109,7 @@ def cpu_s(pids: list[int]) -> float:
 #: The ways of serving the sessions that are compared: name -> (hipapp arguments, what it is).
 MODES = {
     "unshared": (["--no-shared-results"], "event loop, every session computes its demo (before)"),
+    "eager": (["--eager-views"], "shared results, every step's view built at session start (before lazy views)"),
     "shared": ([], "event loop, results shared between identical cases"),
     "threads4": (["--threads", "4"], "shared results + Panel's thread pool (4 threads)"),
 }

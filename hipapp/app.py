@@ -20,7 +20,9 @@ import html
 import ipaddress
 import socket
 import sys
+import threading
 import types
+from collections.abc import Mapping
 
 import panel as pn
 import param
@@ -53,7 +55,44 @@ TITLES = {
     "report": "6 Report",
 }
 
+_NAME = {ContourView: "contour", AnimationView: "animation", StressView: "stress"}
+
 _ext_loaded = False
+
+
+class LazyViews(Mapping):
+    """The App's step views by name, each built on first access (issue 20).
+
+    Building all six views cost a served session about 3.8 s of server CPU under load, most of it for tabs the
+    user never opens; a session now builds the Patient view and the header only, and each other view when its
+    tab is first shown or when code reads it (``app.views["stress"]``: export, tests).  ``on_build(name, view)``
+    is called once per view, right after it is built (the App puts it into its tab there).
+    """
+
+    def __init__(self, factories: dict, on_build=None):
+        self._factories = dict(factories)
+        self._on_build = on_build
+        self.built: dict = {}
+        self._lock = threading.RLock()  # --threads: a tab click and a reader must not build a view twice
+
+    def __getitem__(self, name):
+        view = self.built.get(name)
+        if view is not None:
+            return view
+        with self._lock:
+            if name not in self.built:
+                view = self._factories[name]()  # KeyError for an unknown step, as a dict
+                self.built[name] = view
+                if self._on_build is not None:
+                    self._on_build(name, view)
+            return self.built[name]
+
+    def __iter__(self):
+        return iter(self._factories)
+
+    def __len__(self):
+        return len(self._factories)
+
 
 
 def _ensure_extension():
@@ -87,6 +126,9 @@ class App(pn.viewable.Viewer):
     db = param.String(default=None, allow_None=True, doc="The case store (--db), or None.")
     pacs = param.Parameter(default=None, doc="(URL, config file or None) of --pacs, or None.")
 
+    #: ``hipapp --eager-views`` (measurement only): every step's view built with the App, as before issue 20's fix.
+    eager_views = False
+
     def __init__(self, **params):
         if params.get("state") is None:
             # the fall ensemble after every change, in a process of its own (never in a drag's way)
@@ -97,18 +139,15 @@ class App(pn.viewable.Viewer):
         from .pacs_link import PacsLink  # --pacs: Open from / Send to PACS (issue 23)
 
         self.pacs_link = None if self.pacs is None else PacsLink(url=self.pacs[0], config_file=self.pacs[1], db=self.db)
-        self.views = {
-            "patient": PatientView(state=s, db=self.db, pacs=self.pacs_link),  # with a store: earlier visits, filed exports
-            "contour": ContourView(state=s),
-            "fall": FallView(state=s),
-            "animation": AnimationView(state=s),
-            "stress": StressView(state=s),
-            "report": ReportView(state=s, db=self.db, pacs=self.pacs_link),
-        }
-        self.tabs = pn.Tabs(*[(TITLES[k], v) for k, v in self.views.items()], dynamic=True,
+        self._slots = {k: pn.Column(sizing_mode="stretch_width") for k in TITLES}  # a tab's view goes in on first show
+        self.views = LazyViews(self._view_factories(), on_build=self._place_view)
+        self.tabs = pn.Tabs(*[(TITLES[k], slot) for k, slot in self._slots.items()], dynamic=True,
                             sizing_mode="stretch_width", css_classes=["hipapp-tabs"])
         self.tabs.param.watch(self._on_tab, "active")
         self._on_tab(types.SimpleNamespace(new=self.tabs.active))
+        if self.eager_views:
+            for _ in self.views.values():  # --eager-views (measurement only): every view built now
+                pass
         self.header = pn.pane.HTML(css_classes=["hipapp-header"], sizing_mode="stretch_width")
         s.param.watch(lambda e: self._refresh_header(), ["revision"])
         self._demo_started = False
@@ -116,10 +155,35 @@ class App(pn.viewable.Viewer):
             s.recompute()
         self._refresh_header()
 
+    def _view_factories(self) -> dict:
+        """Each step's view, built by :class:`LazyViews` when its tab is first shown (or first read)."""
+        s = self.state
+
+        def drawn(cls):  # views that draw only while shown: built shown or hidden, never drawn hidden
+            return lambda: cls(state=s, active=self._shown() == _NAME[cls])
+
+        return {
+            "patient": lambda: PatientView(state=s, db=self.db, pacs=self.pacs_link),  # with a store: visits, exports
+            "contour": drawn(ContourView),
+            "fall": lambda: FallView(state=s),
+            "animation": drawn(AnimationView),
+            "stress": drawn(StressView),
+            "report": lambda: ReportView(state=s, db=self.db, pacs=self.pacs_link),
+        }
+
+    def _shown(self) -> str:
+        return list(TITLES)[self.tabs.active] if hasattr(self, "tabs") else "patient"
+
+    def _place_view(self, name, view):
+        self._slots[name].objects = [view]
+
     def _on_tab(self, event):
-        shown = list(self.views)[event.new]
+        shown = list(TITLES)[event.new]
+        self.views[shown]  # built (and put into its tab) on first show
         for name in ("animation", "contour", "stress"):  # views that draw only while shown
-            self.views[name].active = shown == name
+            view = self.views.built.get(name)
+            if view is not None:
+                view.active = shown == name
 
     def _refresh_header(self):
         s = self.state
@@ -394,6 +458,9 @@ def _parser():
     s = p.add_argument_group("serving many sessions (see benchmarks/bench_app_sessions.py)")
     s.add_argument("--threads", type=int, default=0, metavar="N",
                    help="run the sessions' callbacks on N threads (default 0: on the server's event loop)")
+    s.add_argument("--eager-views", action="store_true",
+                   help="build every step's view when the session starts, not when its tab is first shown "
+                        "(measurement only)")
     s.add_argument("--no-shared-results", dest="shared_results", action="store_false", default=True,
                    help="compute every session's results itself, even for identical inputs (measurement only)")
     q = p.add_argument_group("review mode (segmentation QA)")
@@ -484,6 +551,8 @@ def main(argv=None) -> int:
         return 2
     if args.threads:
         pn.config.nthreads = args.threads
+    if args.eager_views:
+        App.eager_views = True
     if not args.shared_results:
         from .state_cache import SHARED
 
