@@ -141,7 +141,7 @@ class App(pn.viewable.Viewer):
         self.pacs_link = None if self.pacs is None else PacsLink(url=self.pacs[0], config_file=self.pacs[1], db=self.db)
         self._slots = {k: pn.Column(sizing_mode="stretch_width") for k in TITLES}  # a tab's view goes in on first show
         self.views = LazyViews(self._view_factories(), on_build=self._place_view)
-        self.tabs = pn.Tabs(*[(TITLES[k], slot) for k, slot in self._slots.items()], dynamic=True,
+        self.tabs = pn.Tabs(*[(TITLES[k], slot) for k, slot in self._slots.items()],
                             sizing_mode="stretch_width", css_classes=["hipapp-tabs"])
         self.tabs.param.watch(self._on_tab, "active")
         self._on_tab(types.SimpleNamespace(new=self.tabs.active))
