@@ -44,6 +44,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "ui"))
 
+import conftest  # noqa: E402
 from conftest import CHROMIUM, AppServer  # noqa: E402
 
 
@@ -106,6 +107,60 @@ def cpu_s(pids: list[int]) -> float:
     return total
 
 
+def comm(pid: int) -> str:
+    """The command name of process ``pid`` (from /proc; "" once it has exited)."""
+    try:
+        return Path(f"/proc/{pid}/comm").read_text().strip()
+    except OSError:
+        return ""
+
+
+class CpuMeter:
+    """CPU seconds spent by groups of this process's descendants while it runs, sampled every 0.25 s.
+
+    Groups (by command name): ``browser`` (chromium and its renderers, GPU and utility processes) and
+    ``harness`` (this Python process and Playwright's node driver, which poll the pages).  Each process counts
+    from its first sample (or from its birth when it starts after the meter): what a process spends between
+    its last sample and its exit is lost, so the pages are measured while they are still open.
+    """
+
+    def __init__(self) -> None:
+        self._first: dict[int, float] = {}
+        self._last: dict[int, float] = {}
+        self._group: dict[int, str] = {}
+        self._stop = threading.Event()
+        self._sample(initial=True)
+        self._t = threading.Thread(target=self._run, daemon=True)
+        self._t.start()
+
+    def _sample(self, initial: bool = False) -> None:
+        for pid in tree(os.getpid()):
+            name = comm(pid)
+            group = "browser" if name.startswith("chrom") else "harness" if pid == os.getpid() or name == "node" \
+                else None
+            if group is None:
+                continue
+            c = cpu_s([pid])
+            if pid not in self._first:
+                self._first[pid] = c if initial else 0.0
+                self._group[pid] = group
+            self._last[pid] = c
+
+    def _run(self) -> None:
+        while not self._stop.wait(0.25):
+            self._sample()
+
+    def stop(self) -> dict[str, float]:
+        """Stop sampling; CPU seconds per group since the meter started."""
+        self._stop.set()
+        self._t.join()
+        self._sample()
+        out = {"browser": 0.0, "harness": 0.0}
+        for pid, c in self._last.items():
+            out[self._group[pid]] += c - self._first[pid]
+        return out
+
+
 #: The ways of serving the sessions that are compared: name -> (hipapp arguments, what it is).
 MODES = {
     "unshared": (["--no-shared-results"], "event loop, every session computes its demo (before)"),
@@ -115,48 +170,98 @@ MODES = {
 }
 
 
-def compare_modes(modes: list[str], browsers: int) -> list[tuple]:
-    """For each mode, on a fresh server: ``browsers`` concurrent sessions' times to the demo, CPU, memory."""
+def start_server(name: str, args: list[str], tree: Path | None = None) -> AppServer:
+    """``python -m hipapp.app ARGS`` as the tests start it, from this checkout or from ``tree`` (another one)."""
+    tmp = Path(tempfile.mkdtemp(prefix=f"bench-{name}-"))
+    if tree is None:
+        return AppServer(tmp, extra_args=args, timeout=240)
+    saved_repo, saved_path = conftest.REPO, os.environ.get("PYTHONPATH")
+    conftest.REPO, os.environ["PYTHONPATH"] = tree, str(tree)  # cwd and import path of the server process only
+    try:
+        return AppServer(tmp, extra_args=args, timeout=240)
+    finally:
+        conftest.REPO = saved_repo
+        if saved_path is None:
+            os.environ.pop("PYTHONPATH", None)
+        else:
+            os.environ["PYTHONPATH"] = saved_path
+
+
+def mode_of(spec: str, baseline: Path | None) -> tuple[list[str], str, Path | None]:
+    """``NAME`` (this checkout) or ``base-NAME`` (served from ``--baseline-tree``): arguments, words, tree."""
+    base = spec.startswith("base-")
+    args, words = MODES[spec[5:] if base else spec]
+    if base and baseline is None:
+        raise ValueError(f"mode {spec!r} needs --baseline-tree")
+    return args, (f"{words}; served from {baseline}" if base else words), (baseline if base else None)
+
+
+def compare_modes(modes: list[str], browsers: int, rounds: int = 1, baseline: Path | None = None) -> list[tuple]:
+    """For each mode, on a fresh server: ``browsers`` concurrent sessions' times to the demo, CPU, memory.
+
+    With ``rounds`` > 1 the modes are run in turn that many times (A B A B ...), so that a change in the
+    machine's load during the run falls on every mode alike.
+    """
     rows = []
-    for name in modes:
-        args, words = MODES[name]
-        server = AppServer(Path(tempfile.mkdtemp(prefix=f"bench-{name}-")), extra_args=args, timeout=240)
-        try:
-            time.sleep(2.0)
-            pids = tree(server.proc.pid)
-            c0 = cpu_s(pids)
-            peak = [sum(rss_mb(p) for p in pids)]
-            stop = threading.Event()
+    for r in range(rounds):
+        for name in modes:
+            args, words, tree = mode_of(name, baseline)
+            load0 = os.getloadavg()[0]
+            server = start_server(name, args, tree)
+            try:
+                time.sleep(2.0)
+                pids = tree_of(server)
+                c0 = cpu_s(pids)
+                peak = [sum(rss_mb(p) for p in pids)]
+                stop = threading.Event()
 
-            def sample() -> None:
-                while not stop.wait(0.2):
-                    peak[0] = max(peak[0], sum(rss_mb(p) for p in tree(server.proc.pid)))
+                def sample(srv: AppServer = server) -> None:
+                    while not stop.wait(0.2):
+                        peak[0] = max(peak[0], sum(rss_mb(p) for p in tree_of(srv)))
 
-            th = threading.Thread(target=sample, daemon=True)
-            th.start()
-            t_demo = browser_sessions(server.url, browsers)
-            stop.set()
-            th.join()
-            cpu = cpu_s(tree(server.proc.pid)) - c0
-            rows.append((name, words, statistics.median(t_demo), max(t_demo), cpu, peak[0],
-                         sum(t == float("inf") for t in t_demo)))
-            print(f"  measured '{name}': slowest session {max(t_demo):.1f} s, server CPU {cpu:.1f} s", flush=True)
-        finally:
-            server.stop()
+                th = threading.Thread(target=sample, daemon=True)
+                th.start()
+                t_demo, other = browser_sessions(server.url, browsers)
+                stop.set()
+                th.join()
+                cpu = cpu_s(tree_of(server)) - c0
+                load1 = os.getloadavg()[0]
+                rows.append((name, r + 1, words, statistics.median(t_demo), max(t_demo), cpu, other["browser"],
+                             other["harness"], peak[0], sum(t == float("inf") for t in t_demo), load0, load1))
+                print(f"  measured '{name}' (round {r + 1}): slowest session {max(t_demo):.1f} s, server CPU "
+                      f"{cpu:.1f} s, browsers' CPU {other['browser']:.1f} s, load {load0:.1f} -> {load1:.1f}",
+                      flush=True)
+            finally:
+                server.stop()
     return rows
 
 
+def tree_of(server: AppServer) -> list[int]:
+    """The server process and its children (the ensemble process, meshcat)."""
+    return tree(server.proc.pid)
+
+
 def print_modes(compared: list[tuple], browsers: int) -> None:
-    """The table of :func:`compare_modes`, with each mode's slowest session as a ratio to the first mode's."""
-    base = compared[0]
-    print(f"load average (1, 5, 15 min): {' '.join(f'{v:.2f}' for v in os.getloadavg())}; {os.cpu_count()} CPUs")
+    """The table of :func:`compare_modes`: each row's slowest session and server CPU as a ratio to the first
+    mode's in the same round, the browsers' CPU beside the server's, and the load average around each row."""
+    ncpu = os.cpu_count() or 1
+    first = {}
+    for row in compared:
+        first.setdefault(row[1], row)
+    print(f"load average (1, 5, 15 min): {' '.join(f'{v:.2f}' for v in os.getloadavg())}; {ncpu} CPUs")
     print(f"{browsers} concurrent browser sessions, time from navigation to the demo's FRIs on screen "
-          f"(ratio to '{base[0]}' in this run; server CPU and peak memory include its child processes)")
-    print(f"{'mode':10s} {'median s':>9s} {'max s':>7s} {'max ratio':>9s} {'CPU s':>7s} {'CPU ratio':>9s} "
-          f"{'peak MB':>8s} {'missed':>6s}  what")
-    for name, words, med, mx, cpu, peak, missed in compared:
-        print(f"{name:10s} {med:9.1f} {mx:7.1f} {mx / base[3]:9.2f} {cpu:7.1f} {cpu / base[4]:9.2f} {peak:8.0f} "
-              f"{missed:6d}  {words}", flush=True)
+          f"(ratios to the first mode of the same round; server CPU and peak memory include its child processes; "
+          f"'floor' = (server + browsers + harness CPU) / {ncpu} CPUs, the earliest the last session could have "
+          "been shown had nothing else run)")
+    print(f"{'mode':14s} {'rd':>2s} {'median s':>9s} {'max s':>7s} {'max ratio':>9s} {'srv CPU':>7s} "
+          f"{'/sess':>5s} {'CPU ratio':>9s} {'brw CPU':>7s} {'/sess':>5s} {'harn':>5s} {'floor s':>7s} "
+          f"{'peak MB':>7s} {'missed':>6s} {'load':>11s}  what")
+    for name, rd, words, med, mx, cpu, brw, harn, peak, missed, l0, l1 in compared:
+        b = first[rd]
+        floor = (cpu + brw + harn) / ncpu
+        print(f"{name:14s} {rd:2d} {med:9.1f} {mx:7.1f} {mx / b[4]:9.2f} {cpu:7.1f} {cpu / browsers:5.2f} "
+              f"{cpu / b[5]:9.2f} {brw:7.1f} {brw / browsers:5.2f} {harn:5.1f} {floor:7.1f} {peak:7.0f} "
+              f"{missed:6d} {l0:5.1f}-{l1:5.1f}  {words}", flush=True)
 
 
 def live_sessions(url: str) -> str:
@@ -198,14 +303,19 @@ def plain_gets(url: str, n: int, threads: int = 8) -> list[float]:
         return list(pool.map(one, range(n)))
 
 
-def browser_sessions(url: str, n: int, timeout_s: float = 120.0) -> list[float]:
-    """Open ``n`` pages at once; for each, seconds from navigation until the demo's FRIs are on screen."""
+def browser_sessions(url: str, n: int, timeout_s: float = 120.0) -> tuple[list[float], dict[str, float]]:
+    """Open ``n`` pages at once; for each, seconds from navigation until the demo's FRIs are on screen.
+
+    Also returns the CPU seconds the browsers (chromium's processes) and the harness (this process and
+    Playwright's driver) spent from the first navigation until the last page showed its demo (or the timeout).
+    """
     from playwright.sync_api import sync_playwright
 
     with sync_playwright() as p:
         b = p.chromium.launch(executable_path=CHROMIUM, headless=True,
                               args=["--no-sandbox", "--disable-background-networking", "--disable-gpu"])
         pages = [b.new_context(viewport={"width": 1200, "height": 900}).new_page() for _ in range(n)]
+        meter = CpuMeter()
         t0 = {}
         for i, pg in enumerate(pages):
             t0[i] = time.perf_counter()
@@ -217,10 +327,30 @@ def browser_sessions(url: str, n: int, timeout_s: float = 120.0) -> list[float]:
                 if i not in done and pg.locator(".hipapp-step-report >> text=✓").count():
                     done[i] = time.perf_counter() - t0[i]
             time.sleep(0.1)
+        cpu = meter.stop()  # before the pages close: a closed page's renderer takes its CPU time with it
         for pg in pages:
             pg.context.close()
         b.close()
-    return [done.get(i, float("inf")) for i in range(n)]
+    return [done.get(i, float("inf")) for i in range(n)], cpu
+
+
+def cpu_words(server_cpu: float, cpu: dict[str, float], n: int, t_max: float) -> list[tuple[str, str, str]]:
+    """Rows saying where the CPU of ``n`` concurrent sessions went, and the shortest time it allows.
+
+    All of it ran on ``os.cpu_count()`` CPUs, so the last session cannot have been shown sooner than the
+    total CPU divided by the CPUs (whatever the server does); ``t_max`` is the slowest session measured.
+    """
+    ncpu = os.cpu_count() or 1
+    total = server_cpu + cpu["browser"] + cpu["harness"]
+    floor = total / ncpu
+    return [
+        ("server CPU, total / per session (s)", f"{server_cpu:.1f} / {server_cpu / n:.2f}", "-"),
+        ("browsers' CPU, total / per session (s)", f"{cpu['browser']:.1f} / {cpu['browser'] / n:.2f}", "-"),
+        ("harness CPU (this script, Playwright) (s)", f"{cpu['harness']:.1f}", "-"),
+        (f"all that CPU / {ncpu} CPUs: earliest last demo (s)", f"{floor:.1f}",
+         f"<= 10 s possible? {'yes' if floor <= 10 else 'no'} (measured max {t_max:.1f} s)"),
+        (f"browsers alone / {ncpu} CPUs (s)", f"{cpu['browser'] / ncpu:.1f}", "<= 10 s to leave the server any room"),
+    ]
 
 
 def main(argv=None) -> None:
@@ -229,19 +359,26 @@ def main(argv=None) -> None:
     ap.add_argument("--browsers", type=int, default=20)
     ap.add_argument("--settle", type=float, default=60.0, help="seconds to wait before reading settled memory")
     ap.add_argument("--modes", default="unshared,shared,threads4",
-                    help=f"ways of serving to compare first, comma-separated, from {', '.join(MODES)} ('' for none)")
-    ap.add_argument("--memory-mode", default="shared", choices=sorted(MODES),
-                    help="the way of serving whose memory and SIGTERM are measured")
+                    help=f"ways of serving to compare first, comma-separated, from {', '.join(MODES)}, each also as "
+                         "base-NAME (served from --baseline-tree) ('' for none)")
+    ap.add_argument("--rounds", type=int, default=1, help="run the compared modes in turn this many times")
+    ap.add_argument("--baseline-tree", type=Path, default=None, metavar="DIR",
+                    help="another checkout (e.g. main's) that the base-NAME modes are served from")
+    ap.add_argument("--memory-mode", default="shared",
+                    help="the way of serving whose memory and SIGTERM are measured (a mode name, or base-NAME)")
     args = ap.parse_args(argv)
     modes = [m for m in args.modes.split(",") if m]
-    unknown = [m for m in modes if m not in MODES]
+    unknown = [m for m in modes + [args.memory_mode] if m.removeprefix("base-") not in MODES]
     if unknown:
-        ap.error(f"unknown mode(s) {', '.join(unknown)}; choose from {', '.join(MODES)}")
-    compared = compare_modes(modes, args.browsers) if modes and args.browsers else []
+        ap.error(f"unknown mode(s) {', '.join(unknown)}; choose from {', '.join(MODES)} (or base-NAME)")
+    if any(m.startswith("base-") for m in modes + [args.memory_mode]) and args.baseline_tree is None:
+        ap.error("base-NAME modes need --baseline-tree DIR")
+    compared = compare_modes(modes, args.browsers, args.rounds, args.baseline_tree) if modes and args.browsers \
+        else []
     if compared:  # printed at once: the memory run below takes minutes more
         print_modes(compared, args.browsers)
-    server = AppServer(Path(tempfile.mkdtemp(prefix="bench-sessions-")), extra_args=MODES[args.memory_mode][0],
-                       timeout=240)
+    mem_args, mem_words, mem_tree = mode_of(args.memory_mode, args.baseline_tree)
+    server = start_server(args.memory_mode, mem_args, mem_tree)
     pid = server.proc.pid
     rows = []
     try:
@@ -259,12 +396,18 @@ def main(argv=None) -> None:
                  ("live sessions then", live_get, "0"),
                  ("plain GET, median / max (s)", f"{statistics.median(gets):.2f} / {max(gets):.2f}", "-")]
         s = Sampler(pid)
-        t_demo = browser_sessions(server.url, args.browsers) if args.browsers else [float("nan")]
+        c0 = cpu_s(tree(pid))
+        t_demo, other = browser_sessions(server.url, args.browsers) if args.browsers else \
+            ([float("nan")], {"browser": 0.0, "harness": 0.0})
+        server_cpu = cpu_s(tree(pid)) - c0
         time.sleep(args.settle if args.browsers else 0.0)
         peak_b, settled_b = s.stop(), rss_mb(pid)
         live_b = live_sessions(server.url)
         rows += [(f"{args.browsers} sessions: demo shown, median / max (s)",
-                  f"{statistics.median(t_demo):.1f} / {max(t_demo):.1f}", "max <= 10 s"),
+                  f"{statistics.median(t_demo):.1f} / {max(t_demo):.1f}", "max <= 10 s")]
+        if args.browsers:
+            rows += cpu_words(server_cpu, other, args.browsers, max(t_demo))
+        rows += [
                  (f"memory peak, {args.browsers} sessions (MB)", f"{peak_b:.0f}", "-"),
                  (f"memory {args.settle:.0f} s after they closed (MB)", f"{settled_b:.0f}",
                   f"<= {start + 150:.0f} (start + 150)"),
@@ -281,7 +424,7 @@ def main(argv=None) -> None:
     finally:
         server.stop()
     print(f"load average (1, 5, 15 min): {' '.join(f'{v:.2f}' for v in os.getloadavg())}; {os.cpu_count()} CPUs")
-    print(f"memory and SIGTERM, served as '{args.memory_mode}' ({MODES[args.memory_mode][1]}):")
+    print(f"memory and SIGTERM, served as '{args.memory_mode}' ({mem_words}):")
     print(f"{'measurement':46s} {'value':>14s}  goal")
     for name, value, goal in rows:
         print(f"{name:46s} {value:>14s}  {goal}")
