@@ -89,6 +89,8 @@ def ensemble_of(a, n: int) -> tuple[dict, dict]:
 
 _POOL = None
 _POOL_LOCK = threading.Lock()
+#: Set by :func:`kill_pool`: the server is stopping, an ensemble whose process was killed is abandoned.
+_STOPPING = threading.Event()
 
 
 def _pool_init() -> None:
@@ -117,6 +119,7 @@ def ensemble_pool():
 def kill_pool() -> None:
     """Kill the ensemble process now (the server is stopping: a running ensemble is abandoned, not awaited)."""
     global _POOL
+    _STOPPING.set()
     with _POOL_LOCK:
         pool, _POOL = _POOL, None
     if pool is None:
@@ -133,6 +136,10 @@ def start_ensemble_process() -> None:
 
 class _Absent(Exception):
     pass
+
+
+class _Abandoned(Exception):
+    """The ensemble process was lost while the server stops or the case is no longer the session's."""
 
 
 def _absent():
@@ -259,6 +266,10 @@ class EnsembleRunner:
                 except HipfracError:  # the case's refusal, from the process: said as such
                     raise
                 except Exception as exc:  # the process died or could not take the job: here instead
+                    if _STOPPING.is_set() or self._superseded(a.case_hash):
+                        # not here: at SIGTERM every waiting session's thread fell back to computing its whole
+                        # ensemble in the server (a niced thread holding the GIL), and the exit took 11 s
+                        raise _Abandoned from exc
                     log.warning("hipapp: the ensemble process failed (%s); computing in this process", exc)
             return ensemble_of(a, n)
 
@@ -280,6 +291,8 @@ class EnsembleRunner:
                         return self._status
                     self._publish(EnsembleStatus("preview", job.n, pre, pre_drivers, h, None, time.perf_counter() - t0))
                 record, drivers = self._compute(a, job.n, background=background)
+        except _Abandoned:
+            return self._status
         except HipfracError as exc:  # a refusal; any other error (a plain ValueError too) is a bug, below
             status = EnsembleStatus("failed", job.n, case_hash=h, message=refusal_text(exc))
         except Exception as exc:  # a bug in hipfrac: logged, and said to be one

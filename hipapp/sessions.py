@@ -21,7 +21,8 @@ browser connects).  Three rules keep the server small:
 * **SIGTERM and SIGINT stop the server at once**: the ensemble process and
   the meshcat server are killed, the event loop is stopped, and should the
   loop still be busy (a long computation in it) :data:`STOP_GRACE_S` later,
-  the process exits there and then (``os._exit``).
+  the process exits there and then (``os._exit``), and should no thread get the interpreter lock
+  to do that, the kernel ends it :data:`ALARM_AFTER_GRACE_S` later (SIGALRM).
   ``benchmarks/bench_app_sessions.py`` measures all of it.
 
 The number of live sessions is served as JSON at :data:`SESSIONS_PATH`
@@ -53,7 +54,7 @@ from typing import Any, Callable
 
 __all__ = ["UNUSED_SESSION_LIFETIME_MS", "CHECK_UNUSED_SESSIONS_MS", "STOP_GRACE_S", "SESSIONS_PATH",
            "release_memory", "on_session_end", "live_sessions", "sessions_endpoint", "install_stop_signals",
-           "stop_workers", "live_objects"]
+           "stop_workers", "live_objects", "ALARM_AFTER_GRACE_S"]
 
 log = logging.getLogger("hipapp")
 
@@ -64,6 +65,9 @@ UNUSED_SESSION_LIFETIME_MS = 10_000
 CHECK_UNUSED_SESSIONS_MS = 2_000
 #: After SIGTERM/SIGINT the event loop has this long (s) to stop before the process exits regardless.
 STOP_GRACE_S = 3.0
+#: Should even the watchdog not get to run (see :func:`_arm_alarm`), the kernel ends the process this long (s)
+#: after the grace time (exit status 128 + SIGALRM instead of 0).
+ALARM_AFTER_GRACE_S = 1.0
 #: The loopback-only JSON endpoint with the number of live sessions.
 SESSIONS_PATH = "/hipapp-sessions.json"
 
@@ -183,6 +187,7 @@ def install_stop_signals(server: Any, *, grace_s: float = STOP_GRACE_S) -> None:
     def stop(signum: int, _frame: Any) -> None:
         log.info("hipapp: signal %d, stopping", signum)
         threading.Thread(target=_watchdog, args=(grace_s,), name="hipapp-stop-watchdog", daemon=True).start()
+        _arm_alarm(grace_s + ALARM_AFTER_GRACE_S)
         try:
             stop_workers()
         finally:
@@ -190,6 +195,20 @@ def install_stop_signals(server: Any, *, grace_s: float = STOP_GRACE_S) -> None:
 
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, stop)
+
+
+def _arm_alarm(after_s: float) -> None:
+    """Let the kernel end the process ``after_s`` from now (SIGALRM's default action), GIL or not.
+
+    The watchdog thread needs the interpreter lock to run ``os._exit``; a thread that holds it while the
+    machine is overloaded (a niced worker thread is scheduled seldom) can keep it from running for many
+    seconds.  Where there is no SIGALRM (Windows) nothing is armed.
+    """
+    try:
+        signal.signal(signal.SIGALRM, signal.SIG_DFL)
+        signal.setitimer(signal.ITIMER_REAL, after_s)
+    except (AttributeError, ValueError, OSError):
+        pass
 
 
 def _watchdog(grace_s: float) -> None:
