@@ -134,6 +134,10 @@ def start_ensemble_process() -> None:
     ensemble_pool().submit(_pool_init)
 
 
+def _not_in_process() -> bool:
+    return False
+
+
 class _Absent(Exception):
     pass
 
@@ -217,6 +221,9 @@ class EnsembleRunner:
             self._job = None
             self._current = None  # a running job's status is then dropped by _publish
             self._listeners.clear()  # nor is anything posted to the session's destroyed document
+            # a job still waiting for the ensemble process keeps this runner: it must not keep the session's
+            # AppState (this callable's closure) and through its watchers the App (issue 20)
+            self._in_process = _not_in_process
             self._cond.notify_all()
 
     def compute_now(self, case, n: int) -> EnsembleStatus:
