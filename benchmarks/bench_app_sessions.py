@@ -8,7 +8,12 @@ Starts ``python -m hipapp.app`` (demo patient) on a free localhost port and meas
 2. ``--browsers`` browser sessions opened at once in Debian's chromium: for
    each, the time from navigation to the demo patient's FRIs on screen; then
    the pages are closed and memory is read again after ``--settle`` s;
-3. the time from SIGTERM to the server's exit;
+3. the time from SIGTERM to the server's exit, idle and ``--term-after`` s into ``--browsers`` sessions
+   opening at once;
+4. beside the server's CPU, the CPU seconds the browsers (chromium's processes) and the harness (this script,
+   Playwright's driver) spent until the last session showed its demo, and what all of it allows: on
+   ``os.cpu_count()`` CPUs the last of the concurrent sessions cannot show its demo sooner than the total CPU
+   divided by the CPUs, whatever the server does (the 'floor');
 
 and, before that, how the 20 concurrent sessions fare under each way of serving them (``--modes``), each
 on a server of its own started the same way: the event loop alone without sharing results between
@@ -24,9 +29,14 @@ concurrent sessions shows the demo within 10 s on 2 cores, SIGTERM stops
 the server within 5 s.  The figures are printed beside the goals; nothing is
 asserted (these machines are noisy).
 
+Main (or any other checkout) is compared in the same run with ``--baseline-tree /path/to/main`` and modes
+named ``base-NAME`` (NAME served from that checkout); ``--rounds R`` runs the compared modes in turn R times.
+
 Usage: ``.venv/bin/python benchmarks/bench_app_sessions.py [--gets 200] [--browsers 20] [--settle 60]
-[--modes unshared,shared,threads4] [--memory-mode shared]``
+[--modes unshared,shared,threads4] [--memory-mode shared] [--baseline-tree DIR --modes base-shared,shared]
+[--rounds 2] [--term-after 15]``
 """
+
 from __future__ import annotations
 
 import argparse
@@ -136,8 +146,9 @@ class CpuMeter:
     def _sample(self, initial: bool = False) -> None:
         for pid in tree(os.getpid()):
             name = comm(pid)
-            group = "browser" if name.startswith("chrom") else "harness" if pid == os.getpid() or name == "node" \
-                else None
+            group = (
+                "browser" if name.startswith("chrom") else "harness" if pid == os.getpid() or name == "node" else None
+            )
             if group is None:
                 continue
             c = cpu_s([pid])
@@ -226,11 +237,27 @@ def compare_modes(modes: list[str], browsers: int, rounds: int = 1, baseline: Pa
                 th.join()
                 cpu = cpu_s(tree_of(server)) - c0
                 load1 = os.getloadavg()[0]
-                rows.append((name, r + 1, words, statistics.median(t_demo), max(t_demo), cpu, other["browser"],
-                             other["harness"], peak[0], sum(t == float("inf") for t in t_demo), load0, load1))
-                print(f"  measured '{name}' (round {r + 1}): slowest session {max(t_demo):.1f} s, server CPU "
-                      f"{cpu:.1f} s, browsers' CPU {other['browser']:.1f} s, load {load0:.1f} -> {load1:.1f}",
-                      flush=True)
+                rows.append(
+                    (
+                        name,
+                        r + 1,
+                        words,
+                        statistics.median(t_demo),
+                        max(t_demo),
+                        cpu,
+                        other["browser"],
+                        other["harness"],
+                        peak[0],
+                        sum(t == float("inf") for t in t_demo),
+                        load0,
+                        load1,
+                    )
+                )
+                print(
+                    f"  measured '{name}' (round {r + 1}): slowest session {max(t_demo):.1f} s, server CPU "
+                    f"{cpu:.1f} s, browsers' CPU {other['browser']:.1f} s, load {load0:.1f} -> {load1:.1f}",
+                    flush=True,
+                )
             finally:
                 server.stop()
     return rows
@@ -249,19 +276,26 @@ def print_modes(compared: list[tuple], browsers: int) -> None:
     for row in compared:
         first.setdefault(row[1], row)
     print(f"load average (1, 5, 15 min): {' '.join(f'{v:.2f}' for v in os.getloadavg())}; {ncpu} CPUs")
-    print(f"{browsers} concurrent browser sessions, time from navigation to the demo's FRIs on screen "
-          f"(ratios to the first mode of the same round; server CPU and peak memory include its child processes; "
-          f"'floor' = (server + browsers + harness CPU) / {ncpu} CPUs, the earliest the last session could have "
-          "been shown had nothing else run)")
-    print(f"{'mode':14s} {'rd':>2s} {'median s':>9s} {'max s':>7s} {'max ratio':>9s} {'srv CPU':>7s} "
-          f"{'/sess':>5s} {'CPU ratio':>9s} {'brw CPU':>7s} {'/sess':>5s} {'harn':>5s} {'floor s':>7s} "
-          f"{'peak MB':>7s} {'missed':>6s} {'load':>11s}  what")
+    print(
+        f"{browsers} concurrent browser sessions, time from navigation to the demo's FRIs on screen "
+        f"(ratios to the first mode of the same round; server CPU and peak memory include its child processes; "
+        f"'floor' = (server + browsers + harness CPU) / {ncpu} CPUs, the earliest the last session could have "
+        "been shown had nothing else run)"
+    )
+    print(
+        f"{'mode':14s} {'rd':>2s} {'median s':>9s} {'max s':>7s} {'max ratio':>9s} {'srv CPU':>7s} "
+        f"{'/sess':>5s} {'CPU ratio':>9s} {'brw CPU':>7s} {'/sess':>5s} {'harn':>5s} {'floor s':>7s} "
+        f"{'peak MB':>7s} {'missed':>6s} {'load':>11s}  what"
+    )
     for name, rd, words, med, mx, cpu, brw, harn, peak, missed, l0, l1 in compared:
         b = first[rd]
         floor = (cpu + brw + harn) / ncpu
-        print(f"{name:14s} {rd:2d} {med:9.1f} {mx:7.1f} {mx / b[4]:9.2f} {cpu:7.1f} {cpu / browsers:5.2f} "
-              f"{cpu / b[5]:9.2f} {brw:7.1f} {brw / browsers:5.2f} {harn:5.1f} {floor:7.1f} {peak:7.0f} "
-              f"{missed:6d} {l0:5.1f}-{l1:5.1f}  {words}", flush=True)
+        print(
+            f"{name:14s} {rd:2d} {med:9.1f} {mx:7.1f} {mx / b[4]:9.2f} {cpu:7.1f} {cpu / browsers:5.2f} "
+            f"{cpu / b[5]:9.2f} {brw:7.1f} {brw / browsers:5.2f} {harn:5.1f} {floor:7.1f} {peak:7.0f} "
+            f"{missed:6d} {l0:5.1f}-{l1:5.1f}  {words}",
+            flush=True,
+        )
 
 
 def live_sessions(url: str) -> str:
@@ -293,6 +327,7 @@ def objects_left(url: str) -> str:
 
 def plain_gets(url: str, n: int, threads: int = 8) -> list[float]:
     """``n`` plain GETs of ``url`` (``threads`` at a time); each one's duration (s)."""
+
     def one(_: int) -> float:
         t0 = time.perf_counter()
         with urllib.request.urlopen(url, timeout=120) as r:
@@ -303,7 +338,9 @@ def plain_gets(url: str, n: int, threads: int = 8) -> list[float]:
         return list(pool.map(one, range(n)))
 
 
-def browser_sessions(url: str, n: int, timeout_s: float = 120.0) -> tuple[list[float], dict[str, float]]:
+def browser_sessions(
+    url: str, n: int, timeout_s: float = 120.0, stop: threading.Event | None = None
+) -> tuple[list[float], dict[str, float]]:
     """Open ``n`` pages at once; for each, seconds from navigation until the demo's FRIs are on screen.
 
     Also returns the CPU seconds the browsers (chromium's processes) and the harness (this process and
@@ -312,8 +349,11 @@ def browser_sessions(url: str, n: int, timeout_s: float = 120.0) -> tuple[list[f
     from playwright.sync_api import sync_playwright
 
     with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, headless=True,
-                              args=["--no-sandbox", "--disable-background-networking", "--disable-gpu"])
+        b = p.chromium.launch(
+            executable_path=CHROMIUM,
+            headless=True,
+            args=["--no-sandbox", "--disable-background-networking", "--disable-gpu"],
+        )
         pages = [b.new_context(viewport={"width": 1200, "height": 900}).new_page() for _ in range(n)]
         meter = CpuMeter()
         t0 = {}
@@ -322,7 +362,7 @@ def browser_sessions(url: str, n: int, timeout_s: float = 120.0) -> tuple[list[f
             pg.goto(url, wait_until="commit")
         done: dict[int, float] = {}
         deadline = time.perf_counter() + timeout_s
-        while len(done) < n and time.perf_counter() < deadline:
+        while len(done) < n and time.perf_counter() < deadline and not (stop and stop.is_set()):
             for i, pg in enumerate(pages):
                 if i not in done and pg.locator(".hipapp-step-report >> text=✓").count():
                     done[i] = time.perf_counter() - t0[i]
@@ -332,6 +372,30 @@ def browser_sessions(url: str, n: int, timeout_s: float = 120.0) -> tuple[list[f
             pg.context.close()
         b.close()
     return [done.get(i, float("inf")) for i in range(n)], cpu
+
+
+def sigterm_while_busy(spec: str, n: int, after_s: float, baseline: Path | None) -> str:
+    """Seconds from SIGTERM to the exit of a server ``after_s`` s into ``n`` sessions opening at once."""
+    args, _, tree_dir = mode_of(spec, baseline)
+    server = start_server(spec + "-term", args, tree_dir)
+    stop = threading.Event()
+    th = threading.Thread(target=lambda: browser_sessions(server.url, n, stop=stop), daemon=True)
+    try:
+        time.sleep(2.0)
+        th.start()
+        time.sleep(after_s)
+        t0 = time.perf_counter()
+        server.proc.send_signal(signal.SIGTERM)
+        try:
+            server.proc.wait(timeout=30)
+            out = f"{time.perf_counter() - t0:.2f} (exit {server.proc.returncode})"
+        except subprocess.TimeoutExpired:
+            out = "> 30 (killed)"
+    finally:
+        stop.set()
+        th.join(timeout=120)
+        server.stop()
+    return out
 
 
 def cpu_words(server_cpu: float, cpu: dict[str, float], n: int, t_max: float) -> list[tuple[str, str, str]]:
@@ -347,8 +411,11 @@ def cpu_words(server_cpu: float, cpu: dict[str, float], n: int, t_max: float) ->
         ("server CPU, total / per session (s)", f"{server_cpu:.1f} / {server_cpu / n:.2f}", "-"),
         ("browsers' CPU, total / per session (s)", f"{cpu['browser']:.1f} / {cpu['browser'] / n:.2f}", "-"),
         ("harness CPU (this script, Playwright) (s)", f"{cpu['harness']:.1f}", "-"),
-        (f"all that CPU / {ncpu} CPUs: earliest last demo (s)", f"{floor:.1f}",
-         f"<= 10 s possible? {'yes' if floor <= 10 else 'no'} (measured max {t_max:.1f} s)"),
+        (
+            f"all that CPU / {ncpu} CPUs: earliest last demo (s)",
+            f"{floor:.1f}",
+            f"<= 10 s possible? {'yes' if floor <= 10 else 'no'} (measured max {t_max:.1f} s)",
+        ),
         (f"browsers alone / {ncpu} CPUs (s)", f"{cpu['browser'] / ncpu:.1f}", "<= 10 s to leave the server any room"),
     ]
 
@@ -358,14 +425,31 @@ def main(argv=None) -> None:
     ap.add_argument("--gets", type=int, default=200)
     ap.add_argument("--browsers", type=int, default=20)
     ap.add_argument("--settle", type=float, default=60.0, help="seconds to wait before reading settled memory")
-    ap.add_argument("--modes", default="unshared,shared,threads4",
-                    help=f"ways of serving to compare first, comma-separated, from {', '.join(MODES)}, each also as "
-                         "base-NAME (served from --baseline-tree) ('' for none)")
+    ap.add_argument(
+        "--modes",
+        default="unshared,shared,threads4",
+        help=f"ways of serving to compare first, comma-separated, from {', '.join(MODES)}, each also as "
+        "base-NAME (served from --baseline-tree) ('' for none)",
+    )
     ap.add_argument("--rounds", type=int, default=1, help="run the compared modes in turn this many times")
-    ap.add_argument("--baseline-tree", type=Path, default=None, metavar="DIR",
-                    help="another checkout (e.g. main's) that the base-NAME modes are served from")
-    ap.add_argument("--memory-mode", default="shared",
-                    help="the way of serving whose memory and SIGTERM are measured (a mode name, or base-NAME)")
+    ap.add_argument(
+        "--baseline-tree",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="another checkout (e.g. main's) that the base-NAME modes are served from",
+    )
+    ap.add_argument(
+        "--memory-mode",
+        default="shared",
+        help="the way of serving whose memory and SIGTERM are measured (a mode name, or base-NAME)",
+    )
+    ap.add_argument(
+        "--term-after",
+        type=float,
+        default=15.0,
+        help="also SIGTERM a server this many s into --browsers sessions opening at once (0: not measured)",
+    )
     args = ap.parse_args(argv)
     modes = [m for m in args.modes.split(",") if m]
     unknown = [m for m in modes + [args.memory_mode] if m.removeprefix("base-") not in MODES]
@@ -373,8 +457,7 @@ def main(argv=None) -> None:
         ap.error(f"unknown mode(s) {', '.join(unknown)}; choose from {', '.join(MODES)} (or base-NAME)")
     if any(m.startswith("base-") for m in modes + [args.memory_mode]) and args.baseline_tree is None:
         ap.error("base-NAME modes need --baseline-tree DIR")
-    compared = compare_modes(modes, args.browsers, args.rounds, args.baseline_tree) if modes and args.browsers \
-        else []
+    compared = compare_modes(modes, args.browsers, args.rounds, args.baseline_tree) if modes and args.browsers else []
     if compared:  # printed at once: the memory run below takes minutes more
         print_modes(compared, args.browsers)
     mem_args, mem_words, mem_tree = mode_of(args.memory_mode, args.baseline_tree)
@@ -389,30 +472,47 @@ def main(argv=None) -> None:
         time.sleep(args.settle)
         peak_get, settled_get = s.stop(), rss_mb(pid)
         live_get = live_sessions(server.url)
-        rows += [("memory at start (MB)", f"{start:.0f}", "-"),
-                 (f"memory peak, {args.gets} plain GETs (MB)", f"{peak_get:.0f}", "-"),
-                 (f"memory {args.settle:.0f} s after the GETs (MB)", f"{settled_get:.0f}",
-                  f"<= {start + 150:.0f} (start + 150)"),
-                 ("live sessions then", live_get, "0"),
-                 ("plain GET, median / max (s)", f"{statistics.median(gets):.2f} / {max(gets):.2f}", "-")]
+        rows += [
+            ("memory at start (MB)", f"{start:.0f}", "-"),
+            (f"memory peak, {args.gets} plain GETs (MB)", f"{peak_get:.0f}", "-"),
+            (
+                f"memory {args.settle:.0f} s after the GETs (MB)",
+                f"{settled_get:.0f}",
+                f"<= {start + 150:.0f} (start + 150)",
+            ),
+            ("live sessions then", live_get, "0"),
+            ("plain GET, median / max (s)", f"{statistics.median(gets):.2f} / {max(gets):.2f}", "-"),
+        ]
         s = Sampler(pid)
         c0 = cpu_s(tree(pid))
-        t_demo, other = browser_sessions(server.url, args.browsers) if args.browsers else \
-            ([float("nan")], {"browser": 0.0, "harness": 0.0})
+        t_demo, other = (
+            browser_sessions(server.url, args.browsers)
+            if args.browsers
+            else ([float("nan")], {"browser": 0.0, "harness": 0.0})
+        )
         server_cpu = cpu_s(tree(pid)) - c0
         time.sleep(args.settle if args.browsers else 0.0)
         peak_b, settled_b = s.stop(), rss_mb(pid)
         live_b = live_sessions(server.url)
-        rows += [(f"{args.browsers} sessions: demo shown, median / max (s)",
-                  f"{statistics.median(t_demo):.1f} / {max(t_demo):.1f}", "max <= 10 s")]
+        rows += [
+            (
+                f"{args.browsers} sessions: demo shown, median / max (s)",
+                f"{statistics.median(t_demo):.1f} / {max(t_demo):.1f}",
+                "max <= 10 s",
+            )
+        ]
         if args.browsers:
             rows += cpu_words(server_cpu, other, args.browsers, max(t_demo))
         rows += [
-                 (f"memory peak, {args.browsers} sessions (MB)", f"{peak_b:.0f}", "-"),
-                 (f"memory {args.settle:.0f} s after they closed (MB)", f"{settled_b:.0f}",
-                  f"<= {start + 150:.0f} (start + 150)"),
-                 ("live sessions then", live_b, "0"),
-                 ("objects left then", objects_left(server.url), "no App, AppState")]
+            (f"memory peak, {args.browsers} sessions (MB)", f"{peak_b:.0f}", "-"),
+            (
+                f"memory {args.settle:.0f} s after they closed (MB)",
+                f"{settled_b:.0f}",
+                f"<= {start + 150:.0f} (start + 150)",
+            ),
+            ("live sessions then", live_b, "0"),
+            ("objects left then", objects_left(server.url), "no App, AppState"),
+        ]
         t0 = time.perf_counter()
         server.proc.send_signal(signal.SIGTERM)
         try:
@@ -423,6 +523,9 @@ def main(argv=None) -> None:
         rows.append(("SIGTERM -> exit (s)", t_term, "<= 5 s"))
     finally:
         server.stop()
+    if args.term_after > 0 and args.browsers:
+        busy = sigterm_while_busy(args.memory_mode, args.browsers, args.term_after, args.baseline_tree)
+        rows.append((f"SIGTERM {args.term_after:.0f} s into {args.browsers} sessions -> exit (s)", busy, "<= 5 s"))
     print(f"load average (1, 5, 15 min): {' '.join(f'{v:.2f}' for v in os.getloadavg())}; {os.cpu_count()} CPUs")
     print(f"memory and SIGTERM, served as '{args.memory_mode}' ({mem_words}):")
     print(f"{'measurement':46s} {'value':>14s}  goal")

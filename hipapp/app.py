@@ -13,6 +13,7 @@ The review mode (issue 14), ``hipapp --qa MANIFEST_OR_DB --db DB --reviewer
 NAME``, serves :class:`hipapp.views.QAView` instead: a manifest (``.csv``) is
 first segmented, flagged and queued into ``--db``; a store is opened as is.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -22,7 +23,8 @@ import socket
 import sys
 import threading
 import types
-from collections.abc import Mapping
+from collections.abc import Callable, Iterator, Mapping
+from typing import Any
 
 import panel as pn
 import param
@@ -43,8 +45,17 @@ from .sessions import (
 from .state import MAX_UPLOAD_BYTES, STEPS, AppState, internal_error, refusal_text, start_ensemble_process
 from .views import AnimationView, ContourView, FallView, PatientView, QAView, ReportView, StressView
 
-__all__ = ["App", "create_app", "create_page", "create_qa_app", "open_review_store", "main", "is_loopback", "address_warning",
-           "warm_up"]
+__all__ = [
+    "App",
+    "create_app",
+    "create_page",
+    "create_qa_app",
+    "open_review_store",
+    "main",
+    "is_loopback",
+    "address_warning",
+    "warm_up",
+]
 
 TITLES = {
     "patient": "1 Patient",
@@ -69,13 +80,15 @@ class LazyViews(Mapping):
     is called once per view, right after it is built (the App puts it into its tab there).
     """
 
-    def __init__(self, factories: dict, on_build=None):
+    def __init__(
+        self, factories: Mapping[str, Callable[[], Any]], on_build: Callable[[str, Any], None] | None = None
+    ) -> None:
         self._factories = dict(factories)
         self._on_build = on_build
-        self.built: dict = {}
+        self.built: dict[str, Any] = {}
         self._lock = threading.RLock()  # --threads: a tab click and a reader must not build a view twice
 
-    def __getitem__(self, name):
+    def __getitem__(self, name: str) -> Any:
         view = self.built.get(name)
         if view is not None:
             return view
@@ -87,12 +100,11 @@ class LazyViews(Mapping):
                     self._on_build(name, view)
             return self.built[name]
 
-    def __iter__(self):
+    def __iter__(self) -> Iterator[str]:
         return iter(self._factories)
 
-    def __len__(self):
+    def __len__(self) -> int:
         return len(self._factories)
-
 
 
 def _ensure_extension():
@@ -141,8 +153,11 @@ class App(pn.viewable.Viewer):
         self.pacs_link = None if self.pacs is None else PacsLink(url=self.pacs[0], config_file=self.pacs[1], db=self.db)
         self._slots = {k: pn.Column(sizing_mode="stretch_width") for k in TITLES}  # a tab's view goes in on first show
         self.views = LazyViews(self._view_factories(), on_build=self._place_view)
-        self.tabs = pn.Tabs(*[(TITLES[k], slot) for k, slot in self._slots.items()],
-                            sizing_mode="stretch_width", css_classes=["hipapp-tabs"])
+        self.tabs = pn.Tabs(
+            *[(TITLES[k], slot) for k, slot in self._slots.items()],
+            sizing_mode="stretch_width",
+            css_classes=["hipapp-tabs"],
+        )
         self.tabs.param.watch(self._on_tab, "active")
         self._on_tab(types.SimpleNamespace(new=self.tabs.active))
         if self.eager_views:
@@ -155,11 +170,12 @@ class App(pn.viewable.Viewer):
             s.recompute()
         self._refresh_header()
 
-    def _view_factories(self) -> dict:
+    def _view_factories(self) -> dict[str, Callable[[], Any]]:
         """Each step's view, built by :class:`LazyViews` when its tab is first shown (or first read)."""
         s = self.state
 
-        def drawn(cls):  # views that draw only while shown: built shown or hidden, never drawn hidden
+        # views that draw only while shown: built shown or hidden, never drawn hidden
+        def drawn(cls: type) -> Callable[[], Any]:
             return lambda: cls(state=s, active=self._shown() == _NAME[cls])
 
         return {
@@ -174,10 +190,10 @@ class App(pn.viewable.Viewer):
     def _shown(self) -> str:
         return list(TITLES)[self.tabs.active] if hasattr(self, "tabs") else "patient"
 
-    def _place_view(self, name, view):
+    def _place_view(self, name: str, view: Any) -> None:
         self._slots[name].objects = [view]
 
-    def _on_tab(self, event):
+    def _on_tab(self, event: Any) -> None:
         shown = list(TITLES)[event.new]
         self.views[shown]  # built (and put into its tab) on first show
         for name in ("animation", "contour", "stress"):  # views that draw only while shown
@@ -242,9 +258,11 @@ def create_app(*, demo: bool = True, db: str | None = None, pacs=None) -> App:
 
 
 #: What a served page shows until its App is built (the browser has connected).
-LOADING_HTML = ("<div style='display:flex;gap:18px;align-items:baseline'><b style='font-size:1.3em'>hipfrac</b>"
-                "<span>two-level hip fracture risk in a sideways fall (research software)</span></div>"
-                "<div class='hipapp-loading' style='font-size:0.9em'>starting the session ...</div>")
+LOADING_HTML = (
+    "<div style='display:flex;gap:18px;align-items:baseline'><b style='font-size:1.3em'>hipfrac</b>"
+    "<span>two-level hip fracture risk in a sideways fall (research software)</span></div>"
+    "<div class='hipapp-loading' style='font-size:0.9em'>starting the session ...</div>"
+)
 
 
 def create_page(*, demo: bool = True, db: str | None = None, pacs=None) -> pn.Column:
@@ -256,8 +274,11 @@ def create_page(*, demo: bool = True, db: str | None = None, pacs=None) -> pn.Co
     Outside a served session this is just the App in a Column.
     """
     _ensure_extension()
-    shell = pn.Column(pn.pane.HTML(LOADING_HTML, css_classes=["hipapp-header"], sizing_mode="stretch_width"),
-                      sizing_mode="stretch_width", css_classes=["hipapp-page"])
+    shell = pn.Column(
+        pn.pane.HTML(LOADING_HTML, css_classes=["hipapp-header"], sizing_mode="stretch_width"),
+        sizing_mode="stretch_width",
+        css_classes=["hipapp-page"],
+    )
     doc = pn.state.curdoc
     if doc is None or doc.session_context is None:
         shell.objects = [create_app(demo=demo, db=db, pacs=pacs)]
@@ -285,12 +306,25 @@ def create_page(*, demo: bool = True, db: str | None = None, pacs=None) -> pn.Co
     return shell
 
 
-def create_qa_app(store, *, reviewer: str, store_name: str, image_root: str, patient_data: dict | None = None,
-                  scan_files: dict | None = None) -> QAView:
+def create_qa_app(
+    store,
+    *,
+    reviewer: str,
+    store_name: str,
+    image_root: str,
+    patient_data: dict | None = None,
+    scan_files: dict | None = None,
+) -> QAView:
     """A new review page for one browser session (its own place in the shared store's queue)."""
     _ensure_extension()
-    session = ReviewSession(store, reviewer=reviewer, store_name=store_name, image_root=str(image_root),
-                            patient_data=patient_data, scan_files=scan_files)
+    session = ReviewSession(
+        store,
+        reviewer=reviewer,
+        store_name=store_name,
+        image_root=str(image_root),
+        patient_data=patient_data,
+        scan_files=scan_files,
+    )
     return QAView(session=session)
 
 
@@ -306,8 +340,7 @@ def _patient_data(row) -> dict:
     return d
 
 
-def open_review_store(qa: str, *, db: str | None, image_root: str | None = None, workers: int = 0,
-                      say=None):
+def open_review_store(qa: str, *, db: str | None, image_root: str | None = None, workers: int = 0, say=None):
     """The store, its label, the image root, the manifest's patient data and scan files for ``--qa``.
 
     ``qa`` is a manifest (``.csv``: its scans are queued into ``db`` first,
@@ -331,12 +364,15 @@ def open_review_store(qa: str, *, db: str | None, image_root: str | None = None,
         if db is not None and str(db) != text:
             from hipfrac_core.store.engine import safe_name  # a URL is shown without its password
 
-            raise InputError(f"--qa names the store {safe_name(text)!r} and --db another ({safe_name(str(db))!r}); "
-                             "give the store once")
+            raise InputError(
+                f"--qa names the store {safe_name(text)!r} and --db another ({safe_name(str(db))!r}); "
+                "give the store once"
+            )
         target = text
         if "://" not in target and not Path(target).is_file():
-            raise InputError(f"the store {target!r} does not exist; give a manifest (.csv) to queue scans into "
-                             "a new one")
+            raise InputError(
+                f"the store {target!r} does not exist; give a manifest (.csv) to queue scans into a new one"
+            )
     label = store_label(target)
     try:
         store = Store(target)
@@ -349,11 +385,15 @@ def open_review_store(qa: str, *, db: str | None, image_root: str | None = None,
             from hipfrac_core.qa.queue import queue_manifest
 
             rows = read_manifest(manifest)
-            say(f"hipapp: queueing the hip scans of {len(rows)} patient(s) from {manifest.name} into {label} "
-                "(segmenting and flagging the new ones) ...")
+            say(
+                f"hipapp: queueing the hip scans of {len(rows)} patient(s) from {manifest.name} into {label} "
+                "(segmenting and flagging the new ones) ..."
+            )
             run = queue_manifest(manifest, store, workers=workers, progress=say)  # no paths stored: see below
-            say(f"hipapp: queued {len(run.added)} scan(s), {len(run.skipped)} already in the store, "
-                f"{len(run.refused)} refused")
+            say(
+                f"hipapp: queued {len(run.added)} scan(s), {len(run.skipped)} already in the store, "
+                f"{len(run.refused)} refused"
+            )
             patient_data = {store.patient_key(r.patient_id): _patient_data(r) for r in rows}
             # the review finds each scan by the manifest (the store keeps no path unless asked to), by the
             # hashes the queue computed
@@ -440,39 +480,85 @@ def address_warning(address: str) -> str | None:
 def _parser():
     p = argparse.ArgumentParser(prog="hipapp", description="hipfrac GUI: contour, correct, fall, stress, report.")
     p.add_argument("--port", type=int, default=5006, help="port to serve on (default 5006; 0 picks a free one)")
-    p.add_argument("--address", default="127.0.0.1",
-                   help="address to bind (default 127.0.0.1: only this computer can connect)")
+    p.add_argument(
+        "--address", default="127.0.0.1", help="address to bind (default 127.0.0.1: only this computer can connect)"
+    )
     p.add_argument("--no-browser", action="store_true", help="do not open a browser")
-    p.add_argument("--demo", dest="demo", action="store_true", default=True,
-                   help="load the demo patient at start (default)")
+    p.add_argument(
+        "--demo", dest="demo", action="store_true", default=True, help="load the demo patient at start (default)"
+    )
     p.add_argument("--no-demo", dest="demo", action="store_false", help="start without a patient")
-    p.add_argument("--no-warmup", dest="warmup", action="store_false", default=True,
-                   help="skip computing the demo patient and rendering the views once before serving")
-    p.add_argument("--db", default=None, metavar="PATH|URL",
-                   help="the case store: a SQLite file or a postgresql:// URL; the Patient step lists earlier visits "
-                        "and a report export is filed there (with --qa: default ./hipfrac.sqlite)")
-    p.add_argument("--pacs", default=None, metavar="URL", help="a PACS (DICOMweb root or dicom://host:port; needs "
-                   "--db for its outbox): Open from PACS on the Patient step, Send to PACS on the Report step")
-    p.add_argument("--pacs-config", default=None, metavar="FILE",
-                   help="JSON file with the PACS credentials (default $HIPFRAC_PACS_CONFIG; see docs/pacs.md)")
+    p.add_argument(
+        "--no-warmup",
+        dest="warmup",
+        action="store_false",
+        default=True,
+        help="skip computing the demo patient and rendering the views once before serving",
+    )
+    p.add_argument(
+        "--db",
+        default=None,
+        metavar="PATH|URL",
+        help="the case store: a SQLite file or a postgresql:// URL; the Patient step lists earlier visits "
+        "and a report export is filed there (with --qa: default ./hipfrac.sqlite)",
+    )
+    p.add_argument(
+        "--pacs",
+        default=None,
+        metavar="URL",
+        help="a PACS (DICOMweb root or dicom://host:port; needs "
+        "--db for its outbox): Open from PACS on the Patient step, Send to PACS on the Report step",
+    )
+    p.add_argument(
+        "--pacs-config",
+        default=None,
+        metavar="FILE",
+        help="JSON file with the PACS credentials (default $HIPFRAC_PACS_CONFIG; see docs/pacs.md)",
+    )
     s = p.add_argument_group("serving many sessions (see benchmarks/bench_app_sessions.py)")
-    s.add_argument("--threads", type=int, default=0, metavar="N",
-                   help="run the sessions' callbacks on N threads (default 0: on the server's event loop)")
-    s.add_argument("--eager-views", action="store_true",
-                   help="build every step's view when the session starts, not when its tab is first shown "
-                        "(measurement only)")
-    s.add_argument("--no-shared-results", dest="shared_results", action="store_false", default=True,
-                   help="compute every session's results itself, even for identical inputs (measurement only)")
+    s.add_argument(
+        "--threads",
+        type=int,
+        default=0,
+        metavar="N",
+        help="run the sessions' callbacks on N threads (default 0: on the server's event loop)",
+    )
+    s.add_argument(
+        "--eager-views",
+        action="store_true",
+        help="build every step's view when the session starts, not when its tab is first shown (measurement only)",
+    )
+    s.add_argument(
+        "--no-shared-results",
+        dest="shared_results",
+        action="store_false",
+        default=True,
+        help="compute every session's results itself, even for identical inputs (measurement only)",
+    )
     q = p.add_argument_group("review mode (segmentation QA)")
-    q.add_argument("--qa", default=None, metavar="MANIFEST_OR_DB",
-                   help="review segmentations: a manifest (.csv, queued into --db first) or a store")
-    q.add_argument("--reviewer", default=None, metavar="NAME", help="your name, recorded with every decision "
-                   "(required with --qa)")
-    q.add_argument("--image-root", default=None, metavar="DIR",
-                   help="folder the queued scan paths are relative to (default: the manifest's folder, else the "
-                   "store file's folder)")
-    q.add_argument("--workers", type=int, default=0, metavar="N",
-                   help="with a manifest: segment on N Dask worker processes (default 0: in this process)")
+    q.add_argument(
+        "--qa",
+        default=None,
+        metavar="MANIFEST_OR_DB",
+        help="review segmentations: a manifest (.csv, queued into --db first) or a store",
+    )
+    q.add_argument(
+        "--reviewer", default=None, metavar="NAME", help="your name, recorded with every decision (required with --qa)"
+    )
+    q.add_argument(
+        "--image-root",
+        default=None,
+        metavar="DIR",
+        help="folder the queued scan paths are relative to (default: the manifest's folder, else the "
+        "store file's folder)",
+    )
+    q.add_argument(
+        "--workers",
+        type=int,
+        default=0,
+        metavar="N",
+        help="with a manifest: segment on N Dask worker processes (default 0: in this process)",
+    )
     return p
 
 
@@ -495,23 +581,32 @@ def _qa_pages(args):
         return 2
     try:
         store, label, root, patients, files = open_review_store(
-            args.qa, db=args.db, image_root=args.image_root, workers=args.workers,
-            say=lambda line: print(line, file=sys.stderr, flush=True))
+            args.qa,
+            db=args.db,
+            image_root=args.image_root,
+            workers=args.workers,
+            say=lambda line: print(line, file=sys.stderr, flush=True),
+        )
     except (HipfracError, OSError) as exc:
         print(f"hipapp: {refusal_text(exc)}", file=sys.stderr)
         return 2
     reviewer = args.reviewer.strip()
-    return lambda: create_qa_app(store, reviewer=reviewer, store_name=label, image_root=root,
-                                 patient_data=patients, scan_files=files)
+    return lambda: create_qa_app(
+        store, reviewer=reviewer, store_name=label, image_root=root, patient_data=patients, scan_files=files
+    )
 
 
 def _check_pacs(args) -> bool:
     """``--pacs``: refused in one line (True) without --db, in review mode, or with a URL the core refuses."""
     from hipfrac_core.pacs.config import load_config
 
-    why = ("--pacs needs --db DB: what the PACS has not taken waits in the case store's outbox" if args.db is None
-           else "--pacs belongs to the single-patient app, not to the review mode (--qa)" if args.qa is not None
-           else None)
+    why = (
+        "--pacs needs --db DB: what the PACS has not taken waits in the case store's outbox"
+        if args.db is None
+        else "--pacs belongs to the single-patient app, not to the review mode (--qa)"
+        if args.qa is not None
+        else None
+    )
     if why is None:
         try:
             load_config(args.pacs, args.pacs_config)
@@ -527,8 +622,7 @@ def _check_pacs(args) -> bool:
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     if args.qa is None and (args.reviewer is not None or args.image_root is not None):
-        print("hipapp: --reviewer and --image-root belong to the review mode: add --qa MANIFEST_OR_DB",
-              file=sys.stderr)
+        print("hipapp: --reviewer and --image-root belong to the review mode: add --qa MANIFEST_OR_DB", file=sys.stderr)
         return 2
     if args.pacs is not None and _check_pacs(args):
         return 2

@@ -41,6 +41,7 @@ the demo's among them) and the core's segmentation prefix cache.
 ``?objects`` on :data:`SESSIONS_PATH` counts the live App, AppState and
 Document objects (:func:`live_objects`).
 """
+
 from __future__ import annotations
 
 import ctypes
@@ -52,9 +53,20 @@ import signal
 import threading
 from typing import Any, Callable
 
-__all__ = ["UNUSED_SESSION_LIFETIME_MS", "CHECK_UNUSED_SESSIONS_MS", "STOP_GRACE_S", "SESSIONS_PATH",
-           "release_memory", "on_session_end", "live_sessions", "sessions_endpoint", "install_stop_signals",
-           "stop_workers", "live_objects", "ALARM_AFTER_GRACE_S"]
+__all__ = [
+    "UNUSED_SESSION_LIFETIME_MS",
+    "CHECK_UNUSED_SESSIONS_MS",
+    "STOP_GRACE_S",
+    "SESSIONS_PATH",
+    "release_memory",
+    "on_session_end",
+    "live_sessions",
+    "sessions_endpoint",
+    "install_stop_signals",
+    "stop_workers",
+    "live_objects",
+    "ALARM_AFTER_GRACE_S",
+]
 
 log = logging.getLogger("hipapp")
 
@@ -184,6 +196,7 @@ def install_stop_signals(server: Any, *, grace_s: float = STOP_GRACE_S) -> None:
     ``grace_s`` later (a long computation in a callback, a thread pool's
     worker still busy at interpreter exit).
     """
+
     def stop(signum: int, _frame: Any) -> None:
         log.info("hipapp: signal %d, stopping", signum)
         threading.Thread(target=_watchdog, args=(grace_s,), name="hipapp-stop-watchdog", daemon=True).start()
