@@ -517,7 +517,7 @@ def main(argv=None) -> None:
         server.proc.send_signal(signal.SIGTERM)
         try:
             server.proc.wait(timeout=30)
-            t_term = f"{time.perf_counter() - t0:.2f}"
+            t_term = f"{time.perf_counter() - t0:.2f} (exit {server.proc.returncode})"
         except subprocess.TimeoutExpired:
             t_term = "> 30 (killed)"
         rows.append(("SIGTERM -> exit (s)", t_term, "<= 5 s"))
