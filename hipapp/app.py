@@ -74,9 +74,11 @@ _ext_loaded = False
 class LazyViews(Mapping):
     """The App's step views by name, each built on first access (issue 20).
 
-    Building all six views cost a served session about 3.8 s of server CPU under load, most of it for tabs the
-    user never opens; a session now builds the Patient view and the header only, and each other view when its
-    tab is first shown or when code reads it (``app.views["stress"]``: export, tests).  ``on_build(name, view)``
+    Building all six views was most of a served session's server CPU, for tabs the user may never open (the
+    Stress step's ensemble figures alone about a fifth); a session now builds the Patient view and the header
+    only, and each other view when its tab is first shown or when code reads it (``app.views["stress"]``:
+    export, tests).  Measured 2026-12-22 (App, its Bokeh models, the demo load and the document's JSON, 8
+    sessions after a warm-up, load 20-30 on 2 CPUs): 0.71 s median per session before, 0.43-0.52 s after.  ``on_build(name, view)``
     is called once per view, right after it is built (the App puts it into its tab there).
     """
 
