@@ -283,6 +283,7 @@ def _femur_while_body_forks(graph: StageGraph, case: CaseInputs, tick, child: "F
         if geom:
             workspace = FEWorkspace()
             fe, hip = case.options.fe, graph.image(case, "hip")
+            assert hip is not None  # a segmentation is only ever made from a hip image
             try:
                 prepare_femur_fe(workspace, hip, geom, element=fe.element, max_area_mm2=fe.max_area_mm2,
                                  neck_abmd_g_cm2=case.patient.neck_abmd_g_cm2, yield_law=fe.yield_law)
