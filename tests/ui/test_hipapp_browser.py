@@ -31,6 +31,7 @@ _DEEP_TEXT = """(el) => {
   const parts = [];
   const walk = (n) => {
     if (n.nodeType === Node.TEXT_NODE) { parts.push(n.textContent); return; }
+    if (n.nodeType === Node.ELEMENT_NODE && ['STYLE', 'SCRIPT'].includes(n.tagName)) return;  // not read by anyone
     if (n.shadowRoot) walk(n.shadowRoot);
     for (const c of n.childNodes) walk(c);
     if (n.nodeType === Node.ELEMENT_NODE && ['TD', 'TH', 'LI', 'P', 'TR', 'DIV'].includes(n.tagName)) parts.push(' ');
@@ -41,7 +42,8 @@ _DEEP_TEXT = """(el) => {
 
 
 def text_of(page, selector):
-    """Text of an element including its shadow DOM (Panel renders into shadow roots)."""
+    """Text of an element including its shadow DOM (Panel renders into shadow roots), without style sheets
+    (a view built after the page loaded carries its stylesheets as ``<style>`` elements in its shadow root)."""
     return page.locator(selector).first.evaluate(_DEEP_TEXT)
 
 
