@@ -183,8 +183,8 @@ class ForkedBody:
                 if wq is not None:
                     os.close(wq)
                 self._child(case, w, rq)
-            except BaseException:
-                code = 1
+            except BaseException:  # the child must reach os._exit, never unwind into the parent's code; the
+                code = 1  # parent sees no result and computes the body level itself, raising any error there
             finally:
                 os._exit(code)
         os.close(w)
@@ -211,8 +211,8 @@ class ForkedBody:
         _send(w, _HEADER.pack(len(payload)))
         try:
             _load_report_modules()
-        except BaseException:
-            pass  # imported (and any error raised) again when rendering
+        except BaseException:  # imported (and any error raised) again when rendering, in the parent if need be
+            pass
         request = _receive(rq)  # None: the parent needs no report (it closed the pipe)
         if not request:
             return
